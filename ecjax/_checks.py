@@ -1,0 +1,94 @@
+"""Argument checks at the public boundary.
+
+Every public entry point validates its concrete inputs *before* any work (and
+before anything is compiled or written), and raises a ``ValueError`` whose
+message names the argument and what is allowed.  Inside ``jit``/``vmap`` the
+values are tracers and cannot be inspected; the checks are then skipped, so
+validate where the values are still concrete (the sweep does this for every
+grid point before it compiles).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import numpy as np
+
+
+def is_concrete(*xs: Any) -> bool:
+    """True when none of the leaves of ``xs`` is a tracer."""
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(xs))
+
+
+def _np(x: Any) -> np.ndarray:
+    return np.asarray(x, dtype=np.float64)
+
+
+def check_range(name: str, x: Any, lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False) -> None:
+    """Require every entry of ``x`` to lie in the interval [lo, hi] (ends open if asked)."""
+    if not is_concrete(x):
+        return
+    a = _np(x)
+    if a.size == 0:
+        raise ValueError(f"argument '{name}' is empty; it must hold values in {_interval(lo, hi, lo_open, hi_open)}")
+    bad = ~np.isfinite(a)
+    bad |= (a <= lo) if lo_open else (a < lo)
+    bad |= (a >= hi) if hi_open else (a > hi)
+    if bad.any():
+        shown = a[bad].ravel()[:3].tolist()
+        raise ValueError(
+            f"argument '{name}' must lie in {_interval(lo, hi, lo_open, hi_open)}; got {shown}"
+            + (" (and more)" if bad.sum() > 3 else "")
+        )
+
+
+def _interval(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    return f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+
+
+def check_distribution(name: str, p: Any, axis: int = -1, atol: float = 1e-6) -> None:
+    """Require non-negative entries that sum to one along ``axis``."""
+    if not is_concrete(p):
+        return
+    a = _np(p)
+    if a.size == 0:
+        raise ValueError(f"argument '{name}' is empty; it must be a probability distribution")
+    if not np.isfinite(a).all():
+        raise ValueError(f"argument '{name}' must be a probability distribution; it has non-finite entries")
+    if (a < -atol).any():
+        raise ValueError(f"argument '{name}' must be a probability distribution; it has negative entries (min {a.min():.3g})")
+    s = a.sum(axis=axis)
+    if not np.allclose(s, 1.0, atol=atol):
+        worst = float(np.abs(s - 1.0).max())
+        raise ValueError(
+            f"argument '{name}' must sum to 1 along axis {axis} (a probability distribution); "
+            f"the worst row is off by {worst:.3g}"
+        )
+
+
+def check_shape(name: str, x: Any, shape: tuple[int | None, ...]) -> None:
+    """Require ``x.shape`` to match ``shape`` (``None`` matches any size)."""
+    got = tuple(np.shape(x))
+    ok = len(got) == len(shape) and all(s is None or s == g for s, g in zip(shape, got))
+    if not ok:
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"argument '{name}' must have shape {want}; got {got}")
+
+
+def check_alpha(name: str, alpha: Any, num_states: int) -> None:
+    """α is a scalar or a state map α(s) of shape [S], with values in [0, 1]."""
+    shp = np.shape(alpha)
+    if shp not in ((), (num_states,)):
+        raise ValueError(f"argument '{name}' must be a scalar or a state map of shape ({num_states},); got shape {shp}")
+    check_range(name, alpha, 0.0, 1.0)
+
+
+def check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"argument '{name}' must be one of {allowed}; got {value!r}")
+
+
+def check_positive_int(name: str, value: Any, minimum: int = 1) -> None:
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < minimum:
+        raise ValueError(f"argument '{name}' must be an integer >= {minimum}; got {value!r}")

@@ -1,0 +1,186 @@
+"""Exact dynamic programming on a :class:`FiniteMDP` (Section 2 of the paper).
+
+Notation follows the paper: ``T^π v = r^π + γ P^π v``, ``T v = max_π T^π v``,
+the greedy set ``G(v) = {π : T^π v = T v}``.  Policies are ``π[S, A]`` arrays.
+All functions are pure, jittable and vmappable (over MDPs, policies, values).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from ecjax.dp.mdp import FiniteMDP
+
+
+def r_pi(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
+    """``[S]`` reward of policy ``pi[S, A]``: r^π(s) = Σ_a π(a|s) r(s,a)."""
+    return jnp.sum(pi * mdp.r, axis=-1)
+
+
+def P_pi(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
+    """``[S, S']`` dynamics of policy ``pi``: P^π(s'|s) = Σ_a π(a|s) P(s'|s,a)."""
+    return jnp.einsum("sa,sat->st", pi, mdp.P)
+
+
+def q_backup(mdp: FiniteMDP, v: jax.Array) -> jax.Array:
+    """``[S, A]`` one-step look-ahead q(s,a) = r(s,a) + γ Σ_s' P(s'|s,a) v(s')."""
+    return mdp.r + mdp.gamma * jnp.einsum("sat,t->sa", mdp.P, v)
+
+
+def bellman_pi(mdp: FiniteMDP, pi: jax.Array, v: jax.Array) -> jax.Array:
+    """T^π v, ``[S]``."""
+    return jnp.sum(pi * q_backup(mdp, v), axis=-1)
+
+
+def bellman(mdp: FiniteMDP, v: jax.Array) -> jax.Array:
+    """T v = max_a (r + γ P v), ``[S]``."""
+    return jnp.max(q_backup(mdp, v), axis=-1)
+
+
+def bellman_q(mdp: FiniteMDP, q: jax.Array) -> jax.Array:
+    """The q-optimal operator T^q q(s,a) = r + γ Σ P max_a' q(s',a'), ``[S, A]``."""
+    return q_backup(mdp, jnp.max(q, axis=-1))
+
+
+def greedy_set(q: jax.Array, tol: float = 0.0) -> jax.Array:
+    """``[S, A]`` bool mask of G: the actions within ``tol`` of ``max_a q(s, a)``.
+
+    Ties are kept, not broken: with ``tol=0`` exact ties all belong to the set,
+    and a positive ``tol`` absorbs floating-point noise (values computed two
+    ways rarely tie bit for bit).  Use :func:`greedy_policy` to pick from the set.
+    """
+    return q >= jnp.max(q, axis=-1, keepdims=True) - tol
+
+
+def greedy_policy(q: jax.Array, tol: float = 0.0, tie: str = "first") -> jax.Array:
+    """A policy ``π[S, A]`` in the greedy set of ``q`` (see :func:`greedy_set`).
+
+    Args:
+      q: ``[..., S, A]`` action values.
+      tol: actions within ``tol`` of the maximum count as tied.
+      tie: how to choose among tied actions: ``"first"`` (lowest index, the
+        deterministic ``argmax`` convention), ``"last"`` (highest index) or
+        ``"uniform"`` (the uniform distribution over the greedy set; a
+        member of the convex hull of G, so optimal whenever G's members are).
+    """
+    mask = greedy_set(q, tol)
+    A = q.shape[-1]
+    if tie == "uniform":
+        m = mask.astype(q.dtype)
+        return m / jnp.sum(m, axis=-1, keepdims=True)
+    if tie == "first":
+        idx = jnp.argmax(mask, axis=-1)
+    elif tie == "last":
+        idx = A - 1 - jnp.argmax(mask[..., ::-1], axis=-1)
+    else:
+        raise ValueError(f"argument 'tie' must be one of ('first', 'last', 'uniform'); got {tie!r}")
+    return jax.nn.one_hot(idx, A, dtype=q.dtype)
+
+
+def policy_evaluation(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
+    """Exact ``v^π = (I - γ P^π)^{-1} r^π`` by a linear solve, ``[S]``."""
+    S = mdp.num_states
+    A_mat = jnp.eye(S, dtype=mdp.r.dtype) - mdp.gamma * P_pi(mdp, pi)
+    return jnp.linalg.solve(A_mat, r_pi(mdp, pi))
+
+
+def q_policy(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
+    """Exact ``q^π(s,a) = r(s,a) + γ Σ P(s'|s,a) v^π(s')``, ``[S, A]``."""
+    return q_backup(mdp, policy_evaluation(mdp, pi))
+
+
+@struct.dataclass
+class Solution:
+    """An exact solution of an MDP: optimal value, q-function and a greedy policy.
+
+    Attributes:
+      v: ``[S]`` optimal value v*.
+      q: ``[S, A]`` optimal q-function q*.
+      pi: ``[S, A]`` a deterministic optimal policy (lowest-index tie-break).
+      iterations: ``[]`` policy-iteration steps taken.
+      residual: ``[]`` final Bellman residual ‖T v - v‖∞ (certifies optimality).
+    """
+
+    v: jax.Array
+    q: jax.Array
+    pi: jax.Array
+    iterations: jax.Array
+    residual: jax.Array
+
+
+def solve(mdp: FiniteMDP, max_iterations: int = 1000) -> Solution:
+    """Solves ``mdp`` exactly by policy iteration (Howard).
+
+    Each step evaluates the current policy with a linear solve and improves it
+    greedily; the current action is kept when it is still greedy (so exact
+    ties cannot make the iteration cycle).  It stops when the policy is stable,
+    which for a finite MDP happens after finitely many steps, and returns the
+    exact v* (to the precision of the linear solve) with its residual.
+    """
+    S, A = mdp.num_states, mdp.num_actions
+    dtype = mdp.r.dtype
+    # Relative tolerance on "still greedy": enough to ignore round-off, far below any real gap.
+    eps = jnp.finfo(dtype).eps * 64
+
+    def improve(pi_idx, v):
+        q = q_backup(mdp, v)
+        best = jnp.max(q, axis=-1)
+        tol = eps * (1.0 + jnp.abs(best))
+        cur = jnp.take_along_axis(q, pi_idx[:, None], axis=-1)[:, 0]
+        keep = cur >= best - tol
+        return jnp.where(keep, pi_idx, jnp.argmax(q, axis=-1).astype(pi_idx.dtype))
+
+    def evaluate(pi_idx):
+        return policy_evaluation(mdp, jax.nn.one_hot(pi_idx, A, dtype=dtype))
+
+    def cond(c):
+        pi_idx, new_idx, it = c
+        return jnp.logical_and(jnp.any(pi_idx != new_idx), it < max_iterations)
+
+    def body(c):
+        _, new_idx, it = c
+        return new_idx, improve(new_idx, evaluate(new_idx)), it + 1
+
+    init_idx = jnp.zeros(S, jnp.int32)
+    first = improve(init_idx, evaluate(init_idx))
+    _, pi_idx, iters = jax.lax.while_loop(cond, body, (init_idx, first, jnp.asarray(1)))
+    v = evaluate(pi_idx)
+    q = q_backup(mdp, v)
+    return Solution(
+        v=v,
+        q=q,
+        pi=jax.nn.one_hot(pi_idx, A, dtype=dtype),
+        iterations=iters,
+        residual=jnp.max(jnp.abs(jnp.max(q, axis=-1) - v)),
+    )
+
+
+def value_iteration(
+    mdp: FiniteMDP,
+    v0: jax.Array | None = None,
+    tol: float = 1e-10,
+    max_iterations: int = 100_000,
+    operator=None,
+) -> tuple[jax.Array, jax.Array]:
+    """Iterates ``v <- operator(mdp, v)`` (default: :func:`bellman`) to its fixed point.
+
+    Stops when ``‖T v - v‖∞ <= tol``; the error of the result is then at most
+    ``tol * γ / (1 - γ)``.  Returns ``(v, iterations)``.  Any γ-contraction on
+    ``[S]`` with signature ``operator(mdp, v)`` works (e.g. a surrogate operator).
+    """
+    op = bellman if operator is None else operator
+    v0 = jnp.zeros(mdp.num_states, mdp.r.dtype) if v0 is None else v0
+
+    def cond(c):
+        _, res, it = c
+        return jnp.logical_and(res > tol, it < max_iterations)
+
+    def body(c):
+        v, _, it = c
+        v_new = op(mdp, v)
+        return v_new, jnp.max(jnp.abs(v_new - v)), it + 1
+
+    v, _, it = jax.lax.while_loop(cond, body, (v0, jnp.asarray(jnp.inf, v0.dtype), jnp.asarray(0)))
+    return v, it

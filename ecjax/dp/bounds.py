@@ -1,0 +1,99 @@
+"""The bias-sensitivity tradeoff quantities (Sections 3.2 and 4, their appendix propositions).
+
+α case (Theorem "performance model free"):
+
+    ‖v* - v^{π^α(π̂*_α, π0)}‖ <= α L / (1-γ)  +  2 (1-α) γ δ / (1-γ)
+                                   bias          sensitivity
+
+with ``L(s) = v*(s) - T^{π0} v*(s)`` (Definition "Lipschitz constant") and, for
+a state map α(s), the bias ``B(α) / (1-γ)``, ``B(α) = max_s α(s) L(s)``.
+
+σ case (Theorem "gaussian tradeoff", with the constant of its proof, Proposition
+"gaussian bias": E|n| = σ √(2/π), so the bias is √(2/π) 𝓛 ‖σ‖₁ / (1-γ)², where
+the theorem's statement prints 1/2 in place of √(2/π); we keep the proved one):
+
+    ‖v* - v*_σ‖ <= √(2/π) ((1-γ) L_r + γ L_p R_max) ‖σ‖₁ / (1-γ)²
+    ‖v*_σ - v^{π_{μ̂,σ}}‖ <= γ δ min{‖μ* - μ̂‖_{σ⁻²}, 2} / (1-γ)
+
+The sensitivity term is the generalised Bertsekas bound γ δ ‖π* - π̂‖₁ / (1-γ)
+(Appendix, "Generalization of Proposition 6.1") with Pinsker's inequality for two
+Gaussians of one variance, ‖N(μ*,σ²) - N(μ̂,σ²)‖₁ <= ‖μ* - μ̂‖_{σ⁻²}.  The paper prints
+½ in front of the norm, which Pinsker does not give (the exact 1-D distance is about
+0.8 ‖Δ‖/σ for small Δ); ``as_printed=True`` returns the printed form.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ecjax.dp import bellman as bm
+from ecjax.dp.mdp import FiniteMDP
+
+
+def lipschitz(mdp: FiniteMDP, pi0: jax.Array, v_star: jax.Array | None = None) -> jax.Array:
+    """``[S]`` L(s) = v*(s) - T^{π0} v*(s) >= 0 (Definition "Lipschitz constant"); L = max_s L(s)."""
+    v_star = bm.solve(mdp).v if v_star is None else v_star
+    return v_star - bm.bellman_pi(mdp, pi0, v_star)
+
+
+def alpha_bias_bound(L: jax.Array, alpha: jax.Array, gamma: jax.Array) -> jax.Array:
+    """Bias term ``max_s α(s) L(s) / (1-γ)`` (= α L / (1-γ) for a constant α)."""
+    return jnp.max(jnp.broadcast_to(alpha, L.shape) * L) / (1.0 - gamma)
+
+
+def alpha_sensitivity_bound(alpha: jax.Array, gamma: jax.Array, delta: jax.Array) -> jax.Array:
+    """Sensitivity term ``2 (1-α) γ δ / (1-γ)``.
+
+    For a state map α(s) the mixtures' total variation is at most 2 (1 - min_s α(s)),
+    so the same proof gives the bound with ``min_s α(s)``.
+    """
+    return 2.0 * (1.0 - jnp.min(alpha)) * gamma * delta / (1.0 - gamma)
+
+
+def alpha_tradeoff_bound(L, alpha, gamma, delta):
+    """The whole bound of the α tradeoff theorem: bias + sensitivity."""
+    return alpha_bias_bound(L, alpha, gamma) + alpha_sensitivity_bound(alpha, gamma, delta)
+
+
+def sigma_lipschitz_constant(L_r, L_p, r_max, gamma):
+    """𝓛 = (1-γ) L_r + γ L_p R_max (Definition "Lipschitz continuous")."""
+    return (1.0 - gamma) * L_r + gamma * L_p * r_max
+
+
+def sigma_bias_bound(L_r, L_p, r_max, gamma, sigma):
+    """``√(2/π) 𝓛 ‖σ‖₁ / (1-γ)²`` (Proposition "gaussian bias", the constant of its proof)."""
+    calL = sigma_lipschitz_constant(L_r, L_p, r_max, gamma)
+    return jnp.sqrt(2.0 / jnp.pi) * calL * jnp.sum(jnp.abs(jnp.atleast_1d(sigma))) / (1.0 - gamma) ** 2
+
+
+def sigma_sensitivity_bound(gamma, delta, mu_star, mu_hat, sigma, as_printed: bool = False):
+    """``γ δ min{‖μ* - μ̂‖_{σ⁻²}, 2} / (1-γ)`` with the worst state's weighted distance.
+
+    Args:
+      mu_star, mu_hat: ``[S, d]`` means; sigma: scalar or ``[d]`` (> 0).
+      as_printed: use the theorem's printed ``min{½ ‖μ* - μ̂‖_{σ⁻²}, 2}`` (see module doc).
+    """
+    w = jnp.sqrt(jnp.sum(((mu_star - mu_hat) / sigma) ** 2, axis=-1))
+    scale = 0.5 if as_printed else 1.0
+    return gamma * delta * jnp.minimum(scale * jnp.max(w), 2.0) / (1.0 - gamma)
+
+
+def empirical_action_lipschitz(cmdp, actions: np.ndarray) -> tuple[float, float]:
+    """Estimates (L_r, L_p) of a continuous-action MDP from a grid of actions.
+
+    The largest ``|Δr| / ‖Δa‖₁`` and ``Σ_s' |ΔP| / ‖Δa‖₁`` over all pairs of grid
+    actions and all states: a lower estimate of the true constants that converges
+    to them as the grid is refined (the constants are suprema).
+    """
+    acts = jnp.asarray(actions, cmdp.low.dtype)
+    S = cmdp.num_states
+    r = jax.vmap(lambda s: jax.vmap(lambda a: cmdp.reward(s, a))(acts))(jnp.arange(S))          # [S, A]
+    P = jax.vmap(lambda s: jax.vmap(lambda a: cmdp.transition(s, a))(acts))(jnp.arange(S))      # [S, A, S']
+    da = jnp.sum(jnp.abs(acts[:, None, :] - acts[None, :, :]), axis=-1)                          # [A, A]
+    off = da > 0
+    safe = jnp.where(off, da, 1.0)
+    lr = jnp.where(off, jnp.abs(r[:, :, None] - r[:, None, :]) / safe, 0.0)
+    lp = jnp.where(off, jnp.sum(jnp.abs(P[:, :, None, :] - P[:, None, :, :]), -1) / safe, 0.0)
+    return float(jnp.max(lr)), float(jnp.max(lp))
