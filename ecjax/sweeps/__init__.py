@@ -1,0 +1,11 @@
+"""Sweeps: a grid of named axes × seeds, run as one jit(vmap) call, and its results on disk."""
+
+from ecjax.sweeps.grid import Axis, Grid, Zip, axis, grid, point_hash, zipped
+from ecjax.sweeps.result import SweepResult
+from ecjax.sweeps.store import load, provenance, save
+from ecjax.sweeps.sweep import agent_keys, sweep
+
+__all__ = [
+    "Axis", "Grid", "Zip", "axis", "grid", "zipped", "point_hash",
+    "SweepResult", "sweep", "agent_keys", "save", "load", "provenance",
+]

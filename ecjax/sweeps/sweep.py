@@ -1,0 +1,231 @@
+"""The one-call sweep: ``run(config, key) -> metrics`` over a grid × seeds, as one ``jit(vmap)``.
+
+``config`` is a ``flax.struct`` dataclass (rejax style): numeric hyperparameters
+are pytree leaves and can be grid axes (swept in the one vmapped call); shapes
+and choices are static fields (``struct.field(pytree_node=False)``), and a grid
+axis over a static field is run as one compiled call per value.  Nested fields
+are addressed with dots (``"mdp.gamma"``).
+
+Each agent's PRNG key is ``fold_in(key(seed), hash(grid point))``: it depends on
+the agent's seed and grid point only, never on its position in the batch, so an
+agent gives the same result alone or inside any sweep.  Axes named in
+``common_random_numbers`` are left out of the hash (agents that differ only in
+those axes share their randomness).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ecjax.sweeps.grid import Grid, as_grid, point_hash
+from ecjax.sweeps.result import SweepResult
+
+
+def _get(config: Any, path: str) -> Any:
+    obj = config
+    for part in path.split("."):
+        if not dataclasses.is_dataclass(obj) or part not in {f.name for f in dataclasses.fields(obj)}:
+            fields = sorted(f.name for f in dataclasses.fields(obj)) if dataclasses.is_dataclass(obj) else []
+            raise ValueError(f"unknown grid axis '{path}': {type(obj).__name__} has no field '{part}' (fields: {fields})")
+        obj = getattr(obj, part)
+    return obj
+
+
+def _set(config: Any, path: str, value: Any) -> Any:
+    head, _, rest = path.partition(".")
+    if not rest:
+        return config.replace(**{head: value})
+    return config.replace(**{head: _set(getattr(config, head), rest, value)})
+
+
+def _is_static(config: Any, path: str) -> bool:
+    obj = config
+    parts = path.split(".")
+    for part in parts[:-1]:
+        obj = getattr(obj, part)
+    f = {f.name: f for f in dataclasses.fields(obj)}[parts[-1]]
+    return not f.metadata.get("pytree_node", True)
+
+
+def agent_keys(seeds: np.ndarray, hashes: np.ndarray) -> jax.Array:
+    """``[N]`` typed keys ``fold_in(key(seed), hash)``: one per agent, position-free."""
+    return jax.vmap(lambda s, h: jax.random.fold_in(jax.random.key(s), h))(
+        jnp.asarray(seeds, jnp.uint32), jnp.asarray(hashes, jnp.uint32)
+    )
+
+
+def _seeds(seeds: int | Sequence[int]) -> np.ndarray:
+    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+        if seeds < 1:
+            raise ValueError(f"argument 'seeds' must be >= 1 (a count) or a list of seeds; got {seeds}")
+        return np.arange(int(seeds), dtype=np.int64)
+    arr = np.asarray(list(seeds))
+    if arr.size == 0:
+        raise ValueError("argument 'seeds' is empty; give a count >= 1 or a list of non-negative integers")
+    if not np.issubdtype(arr.dtype, np.integer) or (arr < 0).any() or (arr >= 2**32).any():
+        raise ValueError("argument 'seeds' must hold integers in [0, 2**32)")
+    if len(set(arr.tolist())) != arr.size:
+        raise ValueError("argument 'seeds' has repeated seeds; repeated agents would be identical")
+    return arr.astype(np.int64)
+
+
+def _check_values(config: Any, name: str, values: np.ndarray) -> None:
+    """An axis' values must fit the config field's shape; each value must pass ``config.check()``."""
+    current = _get(config, name)
+    want = np.shape(current)
+    if values.shape[1:] != want:
+        raise ValueError(
+            f"grid axis '{name}' has values of shape {values.shape[1:]} but config field '{name}' has shape {want}"
+        )
+
+
+def validate(config: Any, grid: Grid) -> None:
+    """Checks names, shapes and (via ``config.check()`` if defined) every axis value, before any work."""
+    check = getattr(config, "check", None)
+    for a in grid.axes:
+        _check_values(config, a.name, a.values)
+    if check is None:
+        return
+    check()
+    for a in grid.axes:
+        for v in a.values:
+            _set(config, a.name, _cast_like(_get(config, a.name), v)).check()
+
+
+def _cast_like(current: Any, value: Any) -> Any:
+    if isinstance(current, (bool, int, float, str)) or current is None:
+        return value.item() if isinstance(value, np.ndarray) and value.ndim == 0 else value
+    return jnp.asarray(value, dtype=jnp.asarray(current).dtype)
+
+
+def sweep(
+    run: Callable[[Any, jax.Array], Any],
+    config: Any,
+    grid: Grid | Mapping[str, Any] | None = None,
+    seeds: int | Sequence[int] = 1,
+    *,
+    common_random_numbers: Sequence[str] = (),
+    step_axes: Mapping[str, Any] | None = None,
+    name: str | None = None,
+) -> SweepResult:
+    """Runs ``run(config', key)`` for every (grid point, seed) and returns one labelled table.
+
+    Args:
+      run: a pure, jittable ``run(config, key) -> metrics`` (a pytree of arrays; scalars
+        become columns, arrays become curves kept with their step axis).
+      config: a ``flax.struct`` dataclass; grid axes name its fields.
+      grid: a :class:`~ecjax.sweeps.grid.Grid` or ``{name: values}`` (cartesian product).
+      seeds: a count (seeds 0..n-1) or explicit non-negative integer seeds.
+      common_random_numbers: axis names excluded from the key derivation.
+      step_axes: ``{metric name: steps}`` for curve metrics (the x-axis of each curve).
+      name: optional sweep name (kept in the result).
+
+    Returns:
+      A :class:`SweepResult` with one row per (grid point, seed), grid points in
+      product order and seeds innermost.
+
+    Raises:
+      ValueError: unknown axis names, empty or mismatched axes, values that fail
+        ``config.check()``, or bad seeds; raised before anything is compiled.
+    """
+    g = as_grid(grid)
+    seeds_arr = _seeds(seeds)
+    for n in common_random_numbers:
+        if n not in g.names:
+            raise ValueError(f"argument 'common_random_numbers' names '{n}', which is not a grid axis ({list(g.names)})")
+    validate(config, g)
+
+    P, n_seeds = g.size, seeds_arr.size
+    N = P * n_seeds
+    pts = g.points()
+    row_vals = {k: np.repeat(v, n_seeds, axis=0) for k, v in pts.items()}
+    row_seeds = np.tile(seeds_arr, P)
+    key_names = [n for n in g.names if n not in set(common_random_numbers)]
+    hashes_pt = np.array([point_hash(key_names, [pts[n][i] for n in key_names]) for i in range(P)], dtype=np.int64)
+    row_hash = np.repeat(hashes_pt, n_seeds)
+    keys = agent_keys(row_seeds, row_hash)
+
+    static_names = [n for n in g.names if _is_static(config, n)]
+    traced_names = [n for n in g.names if n not in static_names]
+    for n in traced_names:
+        if row_vals[n].dtype.kind == "U":
+            raise ValueError(f"grid axis '{n}' holds strings, but config field '{n}' is a traced (numeric) leaf")
+    # One compiled call per combination of static values (shapes, choices); one jit(vmap) each.
+    static_rows = [tuple(row_vals[n][i].item() for n in static_names) for i in range(N)] if static_names else [()] * N
+    groups: dict[tuple, list[int]] = {}
+    for i, combo in enumerate(static_rows):
+        groups.setdefault(combo, []).append(i)
+
+    t0 = time.perf_counter()
+    compile_s = run_s = 0.0
+    pieces: list[tuple[np.ndarray, Any]] = []
+    for rows in groups.values():
+        rows = np.asarray(rows)
+        cfg = config
+        for n in static_names:
+            cfg = _set(cfg, n, _cast_like(_get(config, n), row_vals[n][rows[0]]))
+        batched = {n: jnp.asarray(row_vals[n][rows], dtype=jnp.asarray(_get(config, n)).dtype) for n in traced_names}
+
+        def one(c, vals, key):
+            for n, v in vals.items():
+                c = _set(c, n, v)
+            return run(c, key)
+
+        fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
+        tc = time.perf_counter()
+        compiled = fn.lower(cfg, batched, keys[rows]).compile()
+        compile_s += time.perf_counter() - tc
+        tr = time.perf_counter()
+        out = jax.block_until_ready(compiled(cfg, batched, keys[rows]))
+        run_s += time.perf_counter() - tr
+        pieces.append((rows, jax.tree.map(np.asarray, out)))
+
+    metrics = _assemble(pieces, N)
+    return SweepResult(
+        grid=g,
+        axes=row_vals,
+        seeds=row_seeds,
+        key_hash=row_hash,
+        metrics=metrics,
+        step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()},
+        timing={"compile_s": compile_s, "run_s": run_s, "wall_s": time.perf_counter() - t0},
+        name=name,
+    )
+
+
+def _flatten(tree: Any, prefix: str = "") -> dict[str, np.ndarray]:
+    if isinstance(tree, Mapping):
+        out = {}
+        for k, v in tree.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    if dataclasses.is_dataclass(tree):
+        return _flatten({f.name: getattr(tree, f.name) for f in dataclasses.fields(tree)}, prefix)
+    if isinstance(tree, (tuple, list)):
+        return _flatten({str(i): v for i, v in enumerate(tree)}, prefix)
+    return {prefix[:-1] or "value": np.asarray(tree)}
+
+
+def _assemble(pieces, N) -> dict[str, np.ndarray]:
+    flat = [(rows, _flatten(out)) for rows, out in pieces]
+    names = list(flat[0][1])
+    metrics = {}
+    for n in names:
+        first = flat[0][1][n]
+        if all(f[n].shape[1:] == first.shape[1:] for _, f in flat):
+            arr = np.empty((N, *first.shape[1:]), dtype=first.dtype)
+            for rows, f in flat:
+                arr[rows] = f[n]
+        else:  # static axes changed a curve's length: keep one array per row
+            arr = np.empty(N, dtype=object)
+            for rows, f in flat:
+                for j, r in enumerate(rows):
+                    arr[r] = f[n][j]
+        metrics[n] = arr
+    return metrics

@@ -1,0 +1,169 @@
+"""The one-call sweep: product order, keys from (seed, grid point), static axes, errors, results on disk."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+import ecjax
+from ecjax.sweeps import grid, load, save, sweep, zipped
+from ecjax import _checks
+
+
+@struct.dataclass
+class ToyConfig:
+    alpha: jax.Array = 0.1
+    lr: jax.Array = 1.0
+    alpha_map: jax.Array = struct.field(default_factory=lambda: jnp.zeros(3))
+    horizon: int = struct.field(pytree_node=False, default=4)
+    mode: str = struct.field(pytree_node=False, default="a")
+
+    def check(self):
+        _checks.check_range("alpha", self.alpha, 0.0, 1.0)
+        _checks.check_range("lr", self.lr, 0.0, np.inf, lo_open=True)
+
+
+TRACED = []
+
+
+def toy_run(cfg, key):
+    TRACED.append(cfg.horizon)
+    noise = jax.random.normal(key, (cfg.horizon,))
+    curve = cfg.alpha * jnp.arange(cfg.horizon) + cfg.lr * noise + jnp.sum(cfg.alpha_map)
+    bonus = 100.0 if cfg.mode == "b" else 0.0
+    return {"final": curve[-1] + bonus, "curve": curve, "nested": {"u": jax.random.uniform(key)}}
+
+
+def test_table_rows_in_product_order_with_seeds_innermost():
+    res = sweep(toy_run, ToyConfig(), grid(alpha=[0.1, 0.2, 0.3], lr=[1.0, 2.0]), seeds=4)
+    assert len(res) == 3 * 2 * 4
+    frame = res.to_frame()
+    assert list(frame.columns[:3]) == ["alpha", "lr", "seed"]
+    np.testing.assert_allclose(frame["alpha"][:8], [0.1] * 8)
+    np.testing.assert_allclose(frame["lr"][:8], [1.0] * 4 + [2.0] * 4)
+    np.testing.assert_array_equal(frame["seed"][:8], [0, 1, 2, 3] * 2)
+    assert res.metrics["curve"].shape == (24, 4) and res.metrics["nested.u"].shape == (24,)
+    # Curves follow their config: with lr → 0 they would be alpha * t; check the slope part exactly.
+    noise = (res.metrics["curve"] - res.axes["alpha"][:, None] * np.arange(4)) / res.axes["lr"][:, None]
+    r0 = sweep(toy_run, ToyConfig(), grid(alpha=[0.1], lr=[1.0]), seeds=[0]).metrics["curve"][0]
+    np.testing.assert_allclose(noise[0], r0 - 0.1 * np.arange(4), atol=1e-6)
+
+
+def test_agent_result_does_not_depend_on_batch_composition():
+    big = sweep(toy_run, ToyConfig(), grid(alpha=np.linspace(0, 1, 50), lr=[0.5, 1.0]), seeds=10)
+    row = big.select(alpha=np.linspace(0, 1, 50)[17], lr=1.0, seed=7)
+    alone = sweep(toy_run, ToyConfig(), grid(alpha=[np.linspace(0, 1, 50)[17]], lr=[1.0]), seeds=[7])
+    np.testing.assert_array_equal(row.metrics["curve"], alone.metrics["curve"])
+    np.testing.assert_array_equal(row.metrics["nested.u"], alone.metrics["nested.u"])
+    # And reordering the grid does not change it either.
+    rev = sweep(toy_run, ToyConfig(), grid(lr=[1.0, 0.5], alpha=np.linspace(0, 1, 50)[::-1]), seeds=[9, 7])
+    np.testing.assert_array_equal(rev.select(alpha=np.linspace(0, 1, 50)[17], lr=1.0, seed=7).metrics["curve"], alone.metrics["curve"])
+
+
+def test_same_seed_identical_different_seeds_differ():
+    a = sweep(toy_run, ToyConfig(), grid(alpha=[0.3]), seeds=50)
+    b = sweep(toy_run, ToyConfig(), grid(alpha=[0.3]), seeds=50)
+    np.testing.assert_array_equal(a.metrics["curve"], b.metrics["curve"])
+    u = a.metrics["nested.u"]
+    assert len(np.unique(u)) == 50
+    # Distinct grid points with the same seed get distinct keys too...
+    c = sweep(toy_run, ToyConfig(), grid(alpha=[0.3, 0.4]), seeds=[0])
+    assert c.key_hash[0] != c.key_hash[1] and c.metrics["nested.u"][0] != c.metrics["nested.u"][1]
+    # ...unless that axis is declared common random numbers.
+    d = sweep(toy_run, ToyConfig(), grid(alpha=[0.3, 0.4]), seeds=[0], common_random_numbers=["alpha"])
+    assert d.key_hash[0] == d.key_hash[1] and d.metrics["nested.u"][0] == d.metrics["nested.u"][1]
+
+
+def test_static_axes_compile_once_per_value_and_keep_row_order():
+    TRACED.clear()
+    res = sweep(toy_run, ToyConfig(), grid(horizon=[3, 5], alpha=[0.1, 0.2], mode=["a", "b"]), seeds=2)
+    assert sorted(set(TRACED)) == [3, 5] and len(TRACED) == 4  # one trace per static combination
+    frame = res.to_frame()
+    assert list(frame["mode"][:4]) == ["a", "a", "b", "b"]
+    assert np.all(frame["final"][frame["mode"] == "b"] > 50)
+    # The curve length follows the static horizon: one array per row.
+    lengths = [len(c) for c in res.metrics["curve"]]
+    assert lengths == [3] * 8 + [5] * 8 and "curve" in res.curve_metrics
+
+
+def test_array_valued_and_zipped_axes():
+    maps = np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]])
+    g = grid(zipped(ecjax.sweeps.axis("alpha_map", maps, labels=["zero", "ramp"]), alpha=[0.1, 0.5]), lr=[1.0])
+    res = sweep(toy_run, ToyConfig(), g, seeds=1)
+    frame = res.to_frame()
+    assert list(frame["alpha_map"]) == ["zero", "ramp"]
+    np.testing.assert_allclose(frame["alpha"], [0.1, 0.5])
+    assert res.axes["alpha_map"].shape == (2, 3)
+
+
+class TestBadInput:
+    def _no_trace(self, **kw):
+        TRACED.clear()
+        with pytest.raises(ValueError) as e:
+            sweep(toy_run, ToyConfig(), **kw)
+        assert TRACED == []  # refused before anything was traced or compiled
+        return str(e.value)
+
+    def test_unknown_axis(self):
+        assert "unknown grid axis 'beta'" in self._no_trace(grid={"beta": [0.1]})
+
+    def test_empty_axis(self):
+        assert "grid axis 'alpha' is empty" in self._no_trace(grid={"alpha": []})
+
+    def test_mismatched_zip(self):
+        with pytest.raises(ValueError, match="zipped axes must have equal lengths"):
+            zipped(alpha=[0.1, 0.2], lr=[1.0])
+
+    def test_value_out_of_range(self):
+        assert "'alpha' must lie in [0.0, 1.0]" in self._no_trace(grid={"alpha": [0.2, 1.5]})
+        assert "'lr' must lie in (0.0, inf]" in self._no_trace(grid={"lr": [0.0]})
+
+    def test_wrong_shape_for_field(self):
+        assert "shape (4,) but config field 'alpha_map' has shape (3,)" in self._no_trace(grid={"alpha_map": np.zeros((2, 4))})
+
+    def test_bad_seeds(self):
+        assert "'seeds'" in self._no_trace(grid={"alpha": [0.1]}, seeds=0)
+        assert "'seeds' has repeated" in self._no_trace(grid={"alpha": [0.1]}, seeds=[1, 1])
+        assert "'seeds' must hold integers" in self._no_trace(grid={"alpha": [0.1]}, seeds=[-1])
+
+    def test_common_random_numbers_must_name_axes(self):
+        assert "'common_random_numbers'" in self._no_trace(grid={"alpha": [0.1]}, common_random_numbers=["lr"])
+
+    def test_duplicate_names(self):
+        with pytest.raises(ValueError, match="distinct names"):
+            grid(ecjax.sweeps.axis("alpha", [0.1]), alpha=[0.2])
+
+
+def test_save_and_load_round_trip(tmp_path):
+    res = sweep(toy_run, ToyConfig(), grid(alpha=[0.1, 0.2]), seeds=3, step_axes={"curve": np.arange(4) * 10})
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots()
+    ax.plot([0, 1])
+    out = save(res, "toy", config=ToyConfig(), root=tmp_path, figure=fig, extra={"note": "hi"})
+    table, meta = load(out)
+    assert len(table) == 6 and set(["alpha", "seed", "final", "curve"]) <= set(table.columns)
+    np.testing.assert_allclose(np.stack(table["curve"].to_numpy()), res.metrics["curve"])
+    assert meta["grid"]["axes"]["alpha"]["values"] == [0.1, 0.2]
+    assert meta["versions"]["jax"] == jax.__version__
+    assert meta["device"]["platform"] == "cpu"
+    assert meta["config"]["horizon"] == 4 and meta["note"] == "hi"
+    assert meta["step_axes"]["curve"] == [0, 10, 20, 30]
+    assert "commit" in meta["git"] and meta["timing"]["wall_s"] > 0
+    assert (out / "figure.png").stat().st_size > 1000
+    assert not list(out.glob("*.tmp"))  # no temporary left behind
+    with pytest.raises(ValueError, match="'name'"):
+        save(res, "../escape", root=tmp_path)
+
+
+def test_summary_gives_mean_and_confidence_interval():
+    res = sweep(toy_run, ToyConfig(), grid(alpha=[0.1, 0.9]), seeds=30)
+    s = res.summary(["final"])
+    assert list(s["n"]) == [30, 30]
+    x = res.metric("final", alpha=0.9)
+    np.testing.assert_allclose(s["final"][1], x.mean())
+    assert 0 < s["final_ci"][1] < 3 * x.std()
