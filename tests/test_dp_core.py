@@ -9,7 +9,7 @@ import mdptoolbox.mdp
 import numpy as np
 import pytest
 
-from ecjax.dp import bellman as bm
+from ecjax.dp import operators as bm
 from ecjax.dp.mdp import finite_mdp, random_mdp, uniform_policy
 from helpers import random_mdps, random_policy
 

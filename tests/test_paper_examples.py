@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ecjax.dp import alpha as al
-from ecjax.dp import bellman as bm
+from ecjax.dp import operators as bm
 from ecjax.dp import bounds
 from ecjax.dp import sigma as sg
 from ecjax.dp.mdp import uniform_policy

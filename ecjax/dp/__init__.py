@@ -11,7 +11,7 @@ from ecjax.dp.alpha import (
     mixture,
     mixture_value,
 )
-from ecjax.dp.bellman import (
+from ecjax.dp.operators import (
     P_pi,
     Solution,
     bellman,

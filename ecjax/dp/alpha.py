@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from ecjax import _checks
-from ecjax.dp import bellman as bm
+from ecjax.dp import operators as bm
 from ecjax.dp.mdp import FiniteMDP, check_policy
 
 

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ecjax.dp import bellman as bm
+from ecjax.dp import operators as bm
 from ecjax.dp.mdp import FiniteMDP
 
 

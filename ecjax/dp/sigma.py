@@ -29,7 +29,7 @@ import numpy as np
 from flax import struct
 
 from ecjax import _checks
-from ecjax.dp import bellman as bm
+from ecjax.dp import operators as bm
 from ecjax.dp.mdp import FiniteMDP
 
 
@@ -208,7 +208,7 @@ def gaussian_policy_evaluation(
     term = cmdp.terminal
     P = jnp.where(term[:, None], jnp.eye(S, dtype=P.dtype), P)
     r = jnp.where(term, 0.0, r)
-    return jnp.linalg.solve(jnp.eye(S, dtype=P.dtype) - cmdp.gamma * P, r)
+    return bm.solve_discounted(cmdp.gamma * P, r)
 
 
 @struct.dataclass

@@ -79,11 +79,32 @@ def greedy_policy(q: jax.Array, tol: float = 0.0, tie: str = "first") -> jax.Arr
     return jax.nn.one_hot(idx, A, dtype=q.dtype)
 
 
+def solve_discounted(M: jax.Array, b: jax.Array) -> jax.Array:
+    """Solves ``(I - M) x = b`` for a substochastic-times-γ matrix ``M`` (``M >= 0``, rows sum <= γ < 1).
+
+    Gauss-Jordan elimination without pivoting, in plain ``lax`` ops: ``I - M`` is
+    strictly diagonally dominant by rows, every Schur complement stays so, and
+    elimination without pivoting is then stable.  It avoids LAPACK custom calls
+    (``jnp.linalg.solve``), which with jaxlib 0.10.2 on CPU deadlocked the XLA
+    runtime inside large vmapped graphs (README, "Known issues").
+    ``[S, S], [S] -> [S]``; O(S³) flops, exact to floating-point round-off.
+    """
+    S = b.shape[-1]
+    A = jnp.eye(S, dtype=b.dtype) - M
+    Ab = jnp.concatenate([A, b[:, None]], axis=1)  # [S, S+1]
+
+    def eliminate(k, Ab):
+        row = Ab[k] / Ab[k, k]
+        col = Ab[:, k].at[k].set(0.0)
+        return (Ab - col[:, None] * row[None, :]).at[k].set(row)
+
+    Ab = jax.lax.fori_loop(0, S, eliminate, Ab)
+    return Ab[:, S]
+
+
 def policy_evaluation(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
     """Exact ``v^π = (I - γ P^π)^{-1} r^π`` by a linear solve, ``[S]``."""
-    S = mdp.num_states
-    A_mat = jnp.eye(S, dtype=mdp.r.dtype) - mdp.gamma * P_pi(mdp, pi)
-    return jnp.linalg.solve(A_mat, r_pi(mdp, pi))
+    return solve_discounted(mdp.gamma * P_pi(mdp, pi), r_pi(mdp, pi))
 
 
 def q_policy(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
