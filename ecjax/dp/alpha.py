@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from ecjax import _checks
+from ecjax.criterion import exploring_value
 from ecjax.dp import operators as bm
 from ecjax.dp.mdp import FiniteMDP, check_policy
 
@@ -76,7 +77,7 @@ def explore_value(q: jax.Array, alpha: jax.Array, pi0: jax.Array) -> jax.Array:
     the target of Expected α-Q-learning, α-DDQN's Expected target).
     """
     a = jnp.broadcast_to(jnp.asarray(alpha, q.dtype), q.shape[:1])
-    return (1.0 - a) * jnp.max(q, axis=-1) + a * jnp.sum(pi0 * q, axis=-1)
+    return exploring_value(jnp.max(q, axis=-1), jnp.sum(pi0 * q, axis=-1), a)
 
 
 def bellman_expected_q(mdp: FiniteMDP, alpha: jax.Array, pi0: jax.Array, q: jax.Array) -> jax.Array:

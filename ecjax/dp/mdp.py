@@ -82,12 +82,13 @@ def finite_mdp(
     _checks.check_shape("r", r_np, (S, A))
     _checks.check_range("gamma", gamma, 0.0, 1.0, hi_open=True)
     _checks.check_shape("gamma", np.asarray(gamma), ())
-    _checks.check_distribution("P", P_np, axis=-1)
     if terminal is None:
         term_np = np.zeros(S, dtype=bool)
     else:
         term_np = np.asarray(terminal, dtype=bool)
         _checks.check_shape("terminal", term_np, (S,))
+    # Terminal rows are rewritten below, so only the others must be distributions.
+    _checks.check_distribution("P", P_np[~term_np], axis=-1)
     if p0 is None:
         if term_np.all():
             raise ValueError("argument 'terminal' marks every state terminal; give 'p0' or leave a state open")

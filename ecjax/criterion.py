@@ -1,0 +1,65 @@
+"""The paper's central idea, once: which action is stored, and what the bootstrap averages over.
+
+Every exploring agent acts in two stages (Section 5): it chooses ``a_chosen``
+(greedy), then the exploration turns it into ``a_env`` (ε-greedy towards π0,
+or Gaussian noise), which the environment executes.  The three criteria differ
+in two small choices, and nowhere else:
+
+=============  ==================  ==================================================
+criterion      action stored       bootstrap on the next state s'
+=============  ==================  ==================================================
+STANDARD       ``a_env``           the greedy value:   v_greedy(s')
+EXPECTED       ``a_env``           the exploring value: (1-α) v_greedy(s') + α v_explore(s')
+SURROGATE      ``a_chosen``        the greedy value:   v_greedy(s')
+=============  ==================  ==================================================
+
+``v_greedy`` is the value of the greedy next action (``max_a q``, or the
+double-Q estimate, or ``Q'(s', μ'(s'))``) and ``v_explore`` the value of the
+exploration itself (``Σ_a π0(a|s') q(s', a)``, or the mean of
+``Q'(s', μ'(s') + n_j)`` over noise draws, where α = 1: every action is perturbed).
+
+The tabular learners, α-DDQN and σ-DDPG all call these two functions; the
+criterion is an integer leaf, so it is a vmappable sweep axis like α or σ.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+STANDARD, EXPECTED, SURROGATE = 0, 1, 2
+NAMES = ("standard", "expected", "surrogate")
+
+
+def stored_action(criterion: jax.Array, a_chosen: jax.Array, a_env: jax.Array) -> jax.Array:
+    """The action a transition is stored (learned) with: ``a_chosen`` for Surrogate, else ``a_env``."""
+    is_sur = jnp.asarray(criterion) == SURROGATE
+    if jnp.ndim(a_env) > jnp.ndim(is_sur):  # continuous actions [..., d]
+        is_sur = jnp.expand_dims(is_sur, -1)
+    return jnp.where(is_sur, a_chosen, a_env)
+
+
+def exploring_value(v_greedy: jax.Array, v_explore: jax.Array, alpha: jax.Array) -> jax.Array:
+    """``(1-α) v_greedy + α v_explore``: the value of the next state when the agent keeps exploring."""
+    return (1.0 - alpha) * v_greedy + alpha * v_explore
+
+
+def bootstrap(criterion: jax.Array, v_greedy: jax.Array, v_explore: jax.Array, alpha: jax.Array) -> jax.Array:
+    """The next-state value a target bootstraps on (see the table above)."""
+    return jnp.where(jnp.asarray(criterion) == EXPECTED, exploring_value(v_greedy, v_explore, alpha), v_greedy)
+
+
+def td_target(reward, gamma, terminated, v_next):
+    """``r + γ (1 - terminated) v(s')``: termination stops the bootstrap, truncation does not."""
+    return reward + gamma * (1.0 - terminated) * v_next
+
+
+def criterion_index(name_or_index) -> int:
+    """``"expected"`` or ``1`` -> ``1``; refuses anything else with a clear message."""
+    if isinstance(name_or_index, str):
+        if name_or_index not in NAMES:
+            raise ValueError(f"argument 'criterion' must be one of {NAMES}; got {name_or_index!r}")
+        return NAMES.index(name_or_index)
+    if int(name_or_index) not in (STANDARD, EXPECTED, SURROGATE) or int(name_or_index) != name_or_index:
+        raise ValueError(f"argument 'criterion' must be one of {NAMES} or 0, 1, 2; got {name_or_index!r}")
+    return int(name_or_index)

@@ -1,0 +1,282 @@
+"""Q-learning, Expected α-Q-learning and Surrogate α-Q-learning (Section 5.1), in one jittable ``train``.
+
+Read top to bottom: the config, the agent's state, one step (the paper's
+algorithm boxes, line by line), the evaluation (exact, with the DP engine),
+and ``train`` (one ``lax.scan`` over evaluation blocks of ``eval_every``
+steps).  The criterion is an integer leaf (:mod:`ecjax.criterion`), so one
+vmapped call can hold all three algorithms; it changes only which bootstrap
+the update of ``q`` uses and whether ``q_α`` is learned and acted on.
+
+Episodes end at terminal states (the bootstrap stops) or at the optional step
+cap ``max_episode_steps`` (a truncation: the bootstrap goes on), and restart
+from ``mdp.p0``.  Rewards are the MDP's ``r(s, a_env)`` and next states are
+sampled from ``P(·|s, a_env)``: the learners sample from the exact MDP the
+engine solves.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from ecjax import _checks
+from ecjax import criterion as crit
+from ecjax.dp import alpha as al
+from ecjax.dp import operators as bm
+from ecjax.dp.mdp import FiniteMDP, check_policy
+
+
+@struct.dataclass
+class QLearningConfig:
+    """One tabular agent.
+
+    Attributes (leaves are vmappable sweep axes; static fields fix shapes):
+      mdp: the finite MDP it learns on.
+      pi0: ``[S, A]`` the exploration policy.
+      alpha: ``[S]`` the exploration map α(s) (a constant α is a constant map).
+      criterion: ``[]`` int, 0 Q-learning, 1 Expected α-QL, 2 Surrogate α-QL.
+      lr: step-size scale c, > 0.
+      lr_power: ω in η = c / (1 + n(s,a))^ω; 0 is a constant step size, ω ∈ (½, 1]
+        satisfies Σ η = ∞ and Σ η² < ∞ per (s, a).
+      q_init: initial value of every entry of q and q_α.
+      betas: ``[B]`` exploration levels at which the greedy policy is also evaluated.
+      num_steps: training steps (static).
+      eval_every: K, steps between exact evaluations (static; divides num_steps).
+      max_episode_steps: step cap per episode, 0 for none (static).
+      max_episodes: how many episode returns are kept (static).
+    """
+
+    mdp: FiniteMDP
+    pi0: jax.Array
+    alpha: jax.Array
+    criterion: jax.Array = 0
+    lr: jax.Array = 0.5
+    lr_power: jax.Array = 0.0
+    q_init: jax.Array = 0.0
+    betas: jax.Array = struct.field(default_factory=lambda: jnp.asarray([0.0]))
+    num_steps: int = struct.field(pytree_node=False, default=10_000)
+    eval_every: int = struct.field(pytree_node=False, default=1_000)
+    max_episode_steps: int = struct.field(pytree_node=False, default=0)
+    max_episodes: int = struct.field(pytree_node=False, default=1_000)
+
+    def check(self) -> None:
+        """Refuses bad values before any work (see :mod:`ecjax._checks`)."""
+        S, A = self.mdp.num_states, self.mdp.num_actions
+        if np.shape(self.alpha) != (S,):
+            raise ValueError(f"argument 'alpha' must be a state map α(s) of shape ({S},); got shape {np.shape(self.alpha)} "
+                             "(use qlearning_config(..., alpha=0.3) for a constant)")
+        _checks.check_range("alpha", self.alpha, 0.0, 1.0)
+        check_policy("pi0", self.pi0, self.mdp)
+        if _checks.is_concrete(self.criterion):
+            crit.criterion_index(np.asarray(self.criterion).item())
+        _checks.check_range("lr", self.lr, 0.0, np.inf, lo_open=True)
+        _checks.check_range("lr_power", self.lr_power, 0.0, 1.0)
+        _checks.check_range("betas", self.betas, 0.0, 1.0)
+        _checks.check_positive_int("num_steps", self.num_steps)
+        _checks.check_positive_int("eval_every", self.eval_every)
+        if self.eval_every > self.num_steps:
+            raise ValueError(f"argument 'eval_every' (K={self.eval_every}) must not exceed 'num_steps' ({self.num_steps})")
+        if self.num_steps % self.eval_every:
+            raise ValueError(f"argument 'eval_every' (K={self.eval_every}) must divide 'num_steps' ({self.num_steps})")
+        _checks.check_positive_int("max_episode_steps", self.max_episode_steps, minimum=0)
+        _checks.check_positive_int("max_episodes", self.max_episodes)
+
+
+def qlearning_config(mdp: FiniteMDP, alpha=0.3, pi0=None, criterion="standard", **kw) -> QLearningConfig:
+    """Builds a checked :class:`QLearningConfig`; ``alpha`` a scalar or an ``[S]`` map, ``pi0`` default uniform."""
+    S, A = mdp.num_states, mdp.num_actions
+    dtype = mdp.r.dtype
+    pi0 = jnp.full((S, A), 1.0 / A, dtype) if pi0 is None else jnp.asarray(pi0, dtype)
+    a = np.asarray(alpha, np.float64)
+    if a.shape not in ((), (S,)):
+        raise ValueError(f"argument 'alpha' must be a scalar or a state map of shape ({S},); got shape {a.shape}")
+    cfg = QLearningConfig(
+        mdp=mdp, pi0=pi0, alpha=jnp.broadcast_to(jnp.asarray(a, dtype), (S,)),
+        criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32), **kw,
+    )
+    cfg = cfg.replace(**{k: jnp.asarray(getattr(cfg, k), dtype) for k in ("lr", "lr_power", "q_init", "betas")})
+    cfg.check()
+    return cfg
+
+
+@struct.dataclass
+class AgentState:
+    """``q, q_alpha [S, A]``; visit counts ``n_sa [S, A]``, ``n_s [S]``; the episode in progress."""
+
+    q: jax.Array
+    q_alpha: jax.Array
+    n_sa: jax.Array
+    n_s: jax.Array
+    s: jax.Array
+    t_episode: jax.Array
+    ep_return: jax.Array
+    ep_discount: jax.Array
+    episodes: jax.Array
+    returns: jax.Array          # [max_episodes] discounted return of each finished episode (NaN: not yet)
+
+
+def _sample(cdf: jax.Array, u: jax.Array) -> jax.Array:
+    """Inverse-CDF draw from a distribution given by its cumulative sums (one uniform, no extra key)."""
+    return jnp.minimum(jnp.sum(cdf < u), cdf.shape[-1] - 1)
+
+
+def step(cfg: QLearningConfig, tables, state: AgentState, u: jax.Array):
+    """One step of the paper's two-stage exploration and the three updates.
+
+    Args:
+      tables: ``(P_cdf [S, A, S], pi0_cdf [S, A], p0_cdf [S])`` precomputed once.
+      u: ``[4]`` uniforms: the coin X_t, π0's draw, the transition, the restart.
+    Returns:
+      ``(state, (finished, return))``.
+    """
+    mdp, alpha, pi0 = cfg.mdp, cfg.alpha, cfg.pi0
+    P_cdf, pi0_cdf, p0_cdf = tables
+    s, q, q_alpha = state.s, state.q, state.q_alpha
+    is_sur = cfg.criterion == crit.SURROGATE
+
+    # a_chosen <- argmax_a q(s_t, a)        (Q-learning, Expected and Surrogate alike: Surrogate acts on q)
+    a_chosen = jnp.argmax(q[s])
+    # X_t ~ Bernoulli(1 - α(s_t)); a_env = a_chosen if X_t = 1, else a ~ π0(·|s_t)
+    X = (u[0] < 1.0 - alpha[s]).astype(q.dtype)
+    a_env = jnp.where(X > 0, a_chosen, _sample(pi0_cdf[s], u[1]))
+    # r_t, s_{t+1} <- ACT(a_env)
+    r = mdp.r[s, a_env]
+    s_next = _sample(P_cdf[s, a_env], u[2])
+    terminated = mdp.terminal[s_next].astype(q.dtype)
+
+    # Step sizes η = c / (1 + n)^ω: per (s, a_env) for q, per s for q_α (all its entries move at each visit).
+    eta = cfg.lr / (1.0 + state.n_sa[s, a_env]) ** cfg.lr_power
+    eta_alpha = cfg.lr / (1.0 + state.n_s[s]) ** cfg.lr_power
+
+    # y_t <- r_t + γ(1-α) v(s_{t+1}) + γα v^{π0}(s_{t+1})   (Expected and Surrogate);  r_t + γ v(s_{t+1})  (Q-learning)
+    # Surrogate's q is "updated exactly as in Expected α-QL"; its own criterion applies to q_α below.
+    q_criterion = jnp.where(cfg.criterion == crit.STANDARD, crit.STANDARD, crit.EXPECTED)
+    v_next = crit.bootstrap(q_criterion, jnp.max(q[s_next]), jnp.dot(pi0[s_next], q[s_next]), alpha[s_next])
+    y = crit.td_target(r, mdp.gamma, terminated, v_next)
+    # q(s_t, a_env) <- (1 - η) q(s_t, a_env) + η y_t      (q always learns the executed action)
+    q_new = q.at[s, a_env].set((1.0 - eta) * q[s, a_env] + eta * y)
+
+    # Surrogate only: for every ā, y^ā = r + γ v_α(s')  if ā = a_chosen,
+    #                                  X q(s, ā) + (1-X)(r + γ v_α(s'))  otherwise.
+    # When π0 played (X = 0) the sample speaks for every chosen action; when it did not,
+    # the other entries bootstrap on q, the Expected estimate of their own value.
+    y_alpha_chosen = crit.td_target(r, mdp.gamma, terminated, jnp.max(q_alpha[s_next]))  # v_α(s') = max_a q_α(s', a)
+    y_alpha = jnp.where(jnp.arange(q.shape[-1]) == a_chosen, y_alpha_chosen, X * q[s] + (1.0 - X) * y_alpha_chosen)
+    q_alpha_row = (1.0 - eta_alpha) * q_alpha[s] + eta_alpha * y_alpha
+    q_alpha_new = q_alpha.at[s].set(jnp.where(is_sur, q_alpha_row, q_alpha[s]))
+
+    # Episode bookkeeping: the discounted training return from the start state.
+    ep_return = state.ep_return + state.ep_discount * r
+    t_ep = state.t_episode + 1
+    truncated = (cfg.max_episode_steps > 0) & (t_ep >= cfg.max_episode_steps)
+    finished = (terminated > 0) | truncated
+    slot = jnp.minimum(state.episodes, cfg.max_episodes - 1)
+    keep = finished & (state.episodes < cfg.max_episodes)
+    returns = state.returns.at[slot].set(jnp.where(keep, ep_return, state.returns[slot]))
+    s_restart = _sample(p0_cdf, u[3])
+
+    new = AgentState(
+        q=q_new,
+        q_alpha=q_alpha_new,
+        n_sa=state.n_sa.at[s, a_env].add(1.0),
+        n_s=state.n_s.at[s].add(1.0),
+        s=jnp.where(finished, s_restart, s_next),
+        t_episode=jnp.where(finished, 0, t_ep),
+        ep_return=jnp.where(finished, 0.0, ep_return),
+        ep_discount=jnp.where(finished, 1.0, state.ep_discount * mdp.gamma),
+        episodes=state.episodes + finished.astype(state.episodes.dtype),
+        returns=returns,
+    )
+    return new, (finished, ep_return)
+
+
+@struct.dataclass
+class Exact:
+    """The exact fixed points a run is measured against (computed once per agent)."""
+
+    q_star: jax.Array      # q*, Q-learning's fixed point
+    q_mix: jax.Array       # q^{π^α(π*_α, π0)}, Expected's (and Surrogate's q) fixed point
+    q_alpha: jax.Array     # q*_α, Surrogate's q_α fixed point
+    v_star: jax.Array      # v*
+
+
+def exact_solution(cfg: QLearningConfig) -> Exact:
+    sol = bm.solve(cfg.mdp)
+    asol = al.alpha_optimal(cfg.mdp, cfg.alpha, cfg.pi0)
+    return Exact(q_star=sol.q, q_mix=asol.q_mix, q_alpha=asol.q_alpha, v_star=sol.v)
+
+
+def learned_policy(cfg: QLearningConfig, state: AgentState) -> jax.Array:
+    """π̂ = argmax q (Q-learning, Expected) or argmax q_α (Surrogate returns the policy greedy w.r.t. q_α)."""
+    q = jnp.where(cfg.criterion == crit.SURROGATE, state.q_alpha, state.q)
+    return bm.greedy_policy(q)
+
+
+def evaluate(cfg: QLearningConfig, exact: Exact, state: AgentState) -> dict[str, jax.Array]:
+    """Exact values at the start distribution of π̂, π^α(π̂, π0) and π^β(π̂, π0); errors of q and q_α."""
+    pi_hat = learned_policy(cfg, state)
+    p0, live = cfg.mdp.p0, ~cfg.mdp.terminal
+    value = lambda pi: jnp.dot(p0, bm.policy_evaluation(cfg.mdp, pi))
+    q_fix = jnp.where(cfg.criterion == crit.STANDARD, exact.q_star, exact.q_mix)
+    sup = lambda d: jnp.max(jnp.where(live[:, None], jnp.abs(d), 0.0))
+    return {
+        "v_greedy": value(pi_hat),
+        "v_mix": value(al.mixture(pi_hat, cfg.pi0, cfg.alpha)),
+        "v_beta": jax.vmap(lambda b: value(al.mixture(pi_hat, cfg.pi0, b)))(cfg.betas),
+        "q_err": sup(state.q - q_fix),
+        "q_alpha_err": jnp.where(cfg.criterion == crit.SURROGATE, sup(state.q_alpha - exact.q_alpha), jnp.nan),
+    }
+
+
+def init_state(cfg: QLearningConfig, s0: jax.Array) -> AgentState:
+    S, A = cfg.mdp.num_states, cfg.mdp.num_actions
+    dtype = cfg.mdp.r.dtype
+    q0 = jnp.full((S, A), cfg.q_init, dtype)
+    # Terminal entries are never updated; keeping them at 0 makes v(terminal) = 0 whatever q_init is.
+    q0 = jnp.where(cfg.mdp.terminal[:, None], 0.0, q0)
+    zero = jnp.zeros((), dtype)
+    return AgentState(
+        q=q0, q_alpha=q0, n_sa=jnp.zeros((S, A), dtype), n_s=jnp.zeros(S, dtype), s=s0,
+        t_episode=jnp.zeros((), jnp.int32), ep_return=zero, ep_discount=jnp.ones((), dtype),
+        episodes=jnp.zeros((), jnp.int32), returns=jnp.full(cfg.max_episodes, jnp.nan, dtype),
+    )
+
+
+def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
+    """Trains one agent; returns curves sampled every K steps (index 0 is before training).
+
+    Returns:
+      ``v_greedy, v_mix [T/K + 1]``, ``v_beta [T/K + 1, B]``, ``q_err, q_alpha_err [T/K + 1]``
+      (exact, at ``mdp.p0``), ``train_return [T/K + 1]`` (mean discounted return of the
+      episodes finished in each block; NaN if none), ``episode_returns [max_episodes]``,
+      ``episodes`` (count), the final ``q`` and ``q_alpha``, and the exact ``v_star_start``.
+    """
+    mdp = cfg.mdp
+    tables = (jnp.cumsum(mdp.P, -1), jnp.cumsum(cfg.pi0, -1), jnp.cumsum(mdp.p0))
+    exact = exact_solution(cfg)
+    k_start, k_run = jax.random.split(key)
+    state = init_state(cfg, _sample(tables[2], jax.random.uniform(k_start, dtype=mdp.r.dtype)))
+    K, n_blocks = cfg.eval_every, cfg.num_steps // cfg.eval_every
+
+    def block(state, b):
+        # All of a block's randomness in one draw: [K, 4] uniforms from the block's own key.
+        u = jax.random.uniform(jax.random.fold_in(k_run, b), (K, 4), dtype=mdp.r.dtype)
+        state, (finished, ret) = jax.lax.scan(lambda st, ui: step(cfg, tables, st, ui), state, u)
+        n_fin = jnp.sum(finished)
+        mean_ret = jnp.where(n_fin > 0, jnp.sum(jnp.where(finished, ret, 0.0)) / jnp.maximum(n_fin, 1), jnp.nan)
+        return state, (evaluate(cfg, exact, state), mean_ret)
+
+    state, (curves, train_ret) = jax.lax.scan(block, state, jnp.arange(n_blocks))
+    first = evaluate(cfg, exact, init_state(cfg, state.s))
+    curves = jax.tree.map(lambda f, c: jnp.concatenate([f[None], c]), first, curves)
+    return {
+        **curves,
+        "train_return": jnp.concatenate([jnp.full((1,), jnp.nan, train_ret.dtype), train_ret]),
+        "episode_returns": state.returns,
+        "episodes": state.episodes,
+        "q": state.q,
+        "q_alpha": state.q_alpha,
+        "v_star_start": jnp.dot(mdp.p0, exact.v_star),
+    }

@@ -1,0 +1,180 @@
+"""Tabular learners: each update line by line against a hand computation; convergence to the exact fixed points;
+reproducibility inside sweeps; bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ecjax import criterion as crit
+from ecjax.dp import alpha as al
+from ecjax.dp import operators as bm
+from ecjax.dp.mdp import finite_mdp, random_mdp
+from ecjax.sweeps import grid, sweep
+from ecjax.tabular.qlearning import init_state, qlearning_config, step, train
+
+
+def two_state_mdp():
+    """s0 --a0--> s1 (r 1.0), s0 --a1--> s0 (r 0.5); s1 --a0--> s0 (r 0), s1 --a1--> terminal s2 (r 2)."""
+    P = np.zeros((3, 2, 3))
+    P[0, 0, 1] = P[0, 1, 0] = P[1, 0, 0] = P[1, 1, 2] = 1.0
+    r = np.array([[1.0, 0.5], [0.0, 2.0], [0.0, 0.0]])
+    return finite_mdp(P, r, 0.9, terminal=[False, False, True], p0=[1.0, 0.0, 0.0])
+
+
+def one_step(criterion, u, q, q_alpha, alpha=0.2, pi0=((0.25, 0.75),) * 3, lr=0.5):
+    mdp = two_state_mdp()
+    cfg = qlearning_config(mdp, alpha=alpha, pi0=jnp.asarray(pi0), criterion=criterion, lr=lr, num_steps=1, eval_every=1)
+    tables = (jnp.cumsum(mdp.P, -1), jnp.cumsum(cfg.pi0, -1), jnp.cumsum(mdp.p0))
+    st = init_state(cfg, jnp.asarray(0)).replace(q=jnp.asarray(q), q_alpha=jnp.asarray(q_alpha))
+    new, _ = step(cfg, tables, st, jnp.asarray(u))
+    return new
+
+
+Q = [[1.0, 2.0], [3.0, 0.5], [0.0, 0.0]]      # a_chosen at s0 is a1 (value 2)
+QA = [[0.4, 0.9], [1.5, 2.5], [0.0, 0.0]]
+GAMMA, LR, ALPHA = 0.9, 0.5, 0.2
+V_PI0_S0 = 0.25 * 1.0 + 0.75 * 2.0            # Σ π0 q(s0, ·)
+
+
+@pytest.mark.parametrize("name", ["standard", "expected", "surrogate"])
+def test_greedy_step_updates_by_hand(name):
+    """X = 1 (u0 < 1-α): a_env = a_chosen = a1, s' = s0, r = 0.5."""
+    new = one_step(name, [0.1, 0.0, 0.5, 0.0], Q, QA)
+    if name == "standard":
+        y = 0.5 + GAMMA * 2.0                                  # r + γ max q(s0)
+    else:
+        y = 0.5 + GAMMA * ((1 - ALPHA) * 2.0 + ALPHA * V_PI0_S0)  # r + γ[(1-α) v + α v^{π0}]
+    want = np.array(Q)
+    want[0, 1] = (1 - LR) * 2.0 + LR * y
+    np.testing.assert_allclose(new.q, want, atol=1e-12)
+    if name == "surrogate":
+        ya = 0.5 + GAMMA * 0.9                                   # r + γ v_α(s0) for ā = a_chosen = a1
+        want_a = np.array(QA)
+        want_a[0, 1] = (1 - LR) * 0.9 + LR * ya
+        want_a[0, 0] = (1 - LR) * 0.4 + LR * Q[0][0]             # X = 1: the other entry bootstraps on q
+        np.testing.assert_allclose(new.q_alpha, want_a, atol=1e-12)
+    else:
+        np.testing.assert_allclose(new.q_alpha, QA, atol=0)     # q_α is not learned
+    assert int(new.s) == 0 and float(new.n_sa[0, 1]) == 1.0
+
+
+@pytest.mark.parametrize("name", ["standard", "expected", "surrogate"])
+def test_exploring_step_updates_by_hand(name):
+    """X = 0 (u0 > 1-α), π0 draws a0 (u1 < 0.25): a_env = a0 ≠ a_chosen = a1, s' = s1, r = 1."""
+    new = one_step(name, [0.95, 0.1, 0.5, 0.0], Q, QA)
+    v1, v1_pi0 = 3.0, 0.25 * 3.0 + 0.75 * 0.5
+    y = 1.0 + GAMMA * (v1 if name == "standard" else (1 - ALPHA) * v1 + ALPHA * v1_pi0)
+    want = np.array(Q)
+    want[0, 0] = (1 - LR) * 1.0 + LR * y                         # q learns the executed action a0
+    np.testing.assert_allclose(new.q, want, atol=1e-12)
+    if name == "surrogate":
+        ya = 1.0 + GAMMA * 2.5                                   # r + γ max q_α(s1)
+        want_a = np.array(QA)
+        want_a[0, :] = (1 - LR) * np.array(QA[0]) + LR * ya      # X = 0: every entry takes the sample
+        np.testing.assert_allclose(new.q_alpha, want_a, atol=1e-12)
+    assert int(new.s) == 1
+
+
+def test_termination_stops_the_bootstrap_and_restarts():
+    """From s1, a1 reaches the terminal s2: y = r, and the episode restarts at p0 = s0."""
+    mdp = two_state_mdp()
+    cfg = qlearning_config(mdp, alpha=0.0, criterion="expected", lr=1.0, num_steps=1, eval_every=1)
+    tables = (jnp.cumsum(mdp.P, -1), jnp.cumsum(cfg.pi0, -1), jnp.cumsum(mdp.p0))
+    st = init_state(cfg, jnp.asarray(1)).replace(q=jnp.asarray([[0.0, 0.0], [0.0, 1.0], [0.0, 0.0]]))
+    new, (finished, ret) = step(cfg, tables, st, jnp.asarray([0.5, 0.5, 0.5, 0.5]))
+    np.testing.assert_allclose(new.q[1, 1], 2.0)        # lr 1: y = r + 0
+    assert bool(finished) and float(ret) == 2.0 and int(new.s) == 0 and int(new.episodes) == 1
+
+
+def test_criterion_table():
+    a_chosen, a_env = jnp.array([1, 1, 1]), jnp.array([0, 0, 0])
+    np.testing.assert_array_equal(crit.stored_action(jnp.array([0, 1, 2]), a_chosen, a_env), [0, 0, 1])
+    b = crit.bootstrap(jnp.array([0, 1, 2]), jnp.array(2.0), jnp.array(1.0), 0.25)
+    np.testing.assert_allclose(b, [2.0, 1.75, 2.0])
+    with pytest.raises(ValueError, match="'criterion'"):
+        crit.criterion_index("greedy")
+
+
+@pytest.fixture(scope="module")
+def converged():
+    mdp = random_mdp(jax.random.key(3), 5, 3, 0.7, dtype=jnp.float64)
+    alpha = jnp.asarray([0.3, 0.1, 0.5, 0.3, 0.2])  # a state map
+    cfg = qlearning_config(mdp, alpha=alpha, lr=1.0, lr_power=0.7, num_steps=200_000, eval_every=50_000)
+    return mdp, alpha, sweep(train, cfg, grid(criterion=[0, 1, 2]), seeds=2)
+
+
+def test_decaying_step_sizes_converge_to_the_exact_fixed_points(converged):
+    """Q-learning → q*, Expected α-QL → q^{π^α(π*_α,π0)}, Surrogate α-QL: q → same, q_α → q*_α (tol 0.03)."""
+    mdp, alpha, res = converged
+    pi0 = jnp.full((5, 3), 1 / 3)
+    exact = al.alpha_optimal(mdp, alpha, pi0)
+    q_star = bm.solve(mdp).q
+    for c, target in [(0, q_star), (1, exact.q_mix), (2, exact.q_mix)]:
+        for q in res.select(criterion=c).metrics["q"]:
+            assert np.max(np.abs(q - np.asarray(target))) < 0.03
+    for qa in res.select(criterion=2).metrics["q_alpha"]:
+        assert np.max(np.abs(qa - np.asarray(exact.q_alpha))) < 0.03
+    # The curves measure the same thing, and they go down.
+    qe = res.metrics["q_err"]
+    assert np.all(qe[:, -1] < 0.03) and np.all(qe[:, -1] < qe[:, 0])
+
+
+def test_learned_policies_are_alpha_optimal(converged):
+    mdp, alpha, res = converged
+    v_alpha = float(jnp.dot(mdp.p0, al.alpha_optimal(mdp, alpha, jnp.full((5, 3), 1 / 3)).v))
+    for c in (1, 2):
+        np.testing.assert_allclose(res.select(criterion=c).metrics["v_mix"][:, -1], v_alpha, atol=1e-9)
+
+
+def test_seeds_differ_same_seed_identical_and_alone_equals_in_a_1000_agent_sweep():
+    mdp = random_mdp(jax.random.key(1), 4, 2, 0.8, dtype=jnp.float64)
+    cfg = qlearning_config(mdp, alpha=0.2, lr=0.3, num_steps=400, eval_every=100)
+    alphas = np.linspace(0.0, 0.5, 10)
+    big = sweep(train, cfg, grid(criterion=[0, 1, 2], alpha=np.repeat(alphas[:, None], 4, 1)), seeds=34)
+    assert len(big) == 1020
+    pick = dict(criterion=2, seed=17)
+    rows = big.select(**pick)
+    row = rows.metrics["q_alpha"][3]
+    alone = sweep(train, cfg, grid(criterion=[2], alpha=np.full((1, 4), alphas[3])), seeds=[17])
+    np.testing.assert_array_equal(alone.metrics["q_alpha"][0], row)
+    np.testing.assert_array_equal(alone.metrics["v_mix"][0], rows.metrics["v_mix"][3])
+    again = sweep(train, cfg, grid(criterion=[2], alpha=np.full((1, 4), alphas[3])), seeds=[17])
+    np.testing.assert_array_equal(again.metrics["q_alpha"], alone.metrics["q_alpha"])
+    qs = big.select(criterion=1).metrics["q"]
+    assert len({q.tobytes() for q in qs}) == len(qs)  # every seed and α its own trajectory
+
+
+class TestBadInput:
+    mdp = two_state_mdp()
+
+    def test_alpha_map(self):
+        with pytest.raises(ValueError, match=r"'alpha' must be a scalar or a state map of shape \(3,\)"):
+            qlearning_config(self.mdp, alpha=np.full(4, 0.1))
+        with pytest.raises(ValueError, match="'alpha' must lie in"):
+            qlearning_config(self.mdp, alpha=[0.1, 1.2, 0.0])
+
+    def test_step_sizes_must_be_positive(self):
+        with pytest.raises(ValueError, match=r"'lr' must lie in \(0.0, inf\]"):
+            qlearning_config(self.mdp, lr=0.0)
+        with pytest.raises(ValueError, match="'lr_power'"):
+            qlearning_config(self.mdp, lr_power=-0.5)
+
+    def test_eval_every_larger_than_the_run(self):
+        with pytest.raises(ValueError, match="'eval_every'.*must not exceed 'num_steps'"):
+            qlearning_config(self.mdp, num_steps=100, eval_every=1000)
+        with pytest.raises(ValueError, match="must divide"):
+            qlearning_config(self.mdp, num_steps=100, eval_every=30)
+
+    def test_criterion_and_pi0(self):
+        with pytest.raises(ValueError, match="'criterion'"):
+            qlearning_config(self.mdp, criterion="double")
+        with pytest.raises(ValueError, match="'pi0'"):
+            qlearning_config(self.mdp, pi0=np.full((3, 2), 0.7))
+
+    def test_sweep_refuses_a_bad_map_before_compiling(self):
+        cfg = qlearning_config(self.mdp, num_steps=10, eval_every=10)
+        with pytest.raises(ValueError, match="'alpha' must lie in"):
+            sweep(train, cfg, grid(alpha=np.array([[0.1, 0.1, 0.1], [0.1, -0.2, 0.1]])))
+        with pytest.raises(ValueError, match="'criterion'"):
+            sweep(train, cfg, grid(criterion=[0, 3]))
