@@ -25,9 +25,8 @@ def two_state_mdp():
 def one_step(criterion, u, q, q_alpha, alpha=0.2, pi0=((0.25, 0.75),) * 3, lr=0.5):
     mdp = two_state_mdp()
     cfg = qlearning_config(mdp, alpha=alpha, pi0=jnp.asarray(pi0), criterion=criterion, lr=lr, num_steps=1, eval_every=1)
-    tables = (jnp.cumsum(mdp.P, -1), jnp.cumsum(cfg.pi0, -1), jnp.cumsum(mdp.p0))
     st = init_state(cfg, jnp.asarray(0)).replace(q=jnp.asarray(q), q_alpha=jnp.asarray(q_alpha))
-    new, _ = step(cfg, tables, st, jnp.asarray(u))
+    new, _ = step(cfg, st, jnp.asarray(u))
     return new
 
 
@@ -80,9 +79,8 @@ def test_termination_stops_the_bootstrap_and_restarts():
     """From s1, a1 reaches the terminal s2: y = r, and the episode restarts at p0 = s0."""
     mdp = two_state_mdp()
     cfg = qlearning_config(mdp, alpha=0.0, criterion="expected", lr=1.0, num_steps=1, eval_every=1)
-    tables = (jnp.cumsum(mdp.P, -1), jnp.cumsum(cfg.pi0, -1), jnp.cumsum(mdp.p0))
     st = init_state(cfg, jnp.asarray(1)).replace(q=jnp.asarray([[0.0, 0.0], [0.0, 1.0], [0.0, 0.0]]))
-    new, (finished, ret) = step(cfg, tables, st, jnp.asarray([0.5, 0.5, 0.5, 0.5]))
+    new, (finished, ret) = step(cfg, st, jnp.asarray([0.5, 0.5, 0.5, 0.5]))
     np.testing.assert_allclose(new.q[1, 1], 2.0)        # lr 1: y = r + 0
     assert bool(finished) and float(ret) == 2.0 and int(new.s) == 0 and int(new.episodes) == 1
 

@@ -29,6 +29,45 @@ from ecjax.dp.mdp import FiniteMDP, check_policy
 
 
 @struct.dataclass
+class SamplingTables:
+    """The MDP in the form a sampler wants: each distribution cut to its support.
+
+    ``succ[S, A, B]`` and ``succ_cdf[S, A, B]`` hold the B-largest support of every
+    ``P(·|s, a)`` (B = the largest support size, padded with zero mass), so a draw
+    costs O(B) instead of O(S): B = 1 on deterministic MDPs such as T-Cliff-Walking.
+    Built on the host by :func:`sampling_tables`; sampling from them is exact.
+    """
+
+    succ: jax.Array
+    succ_cdf: jax.Array
+    p0_succ: jax.Array
+    p0_cdf: jax.Array
+    pi0_cdf: jax.Array
+
+
+def _support(p: np.ndarray, B: int) -> tuple[np.ndarray, np.ndarray]:
+    order = np.argsort(-p, axis=-1, kind="stable")[..., :B]
+    mass = np.take_along_axis(p, order, axis=-1)
+    cdf = np.cumsum(mass, axis=-1)
+    cdf[..., -1] = np.maximum(cdf[..., -1], 1.0)  # round-off: the last supported entry closes the distribution
+    return order.astype(np.int32), cdf
+
+
+def sampling_tables(mdp: FiniteMDP, pi0) -> SamplingTables:
+    """Host-side: the supports and cumulative sums of P, p0 and π0 (see :class:`SamplingTables`)."""
+    P, p0 = np.asarray(mdp.P, np.float64), np.asarray(mdp.p0, np.float64)
+    B = int(max(1, (P > 0).sum(-1).max()))
+    succ, succ_cdf = _support(P, B)
+    p0_succ, p0_cdf = _support(p0, int(max(1, (p0 > 0).sum())))
+    dtype = mdp.r.dtype
+    return SamplingTables(
+        succ=jnp.asarray(succ), succ_cdf=jnp.asarray(succ_cdf, dtype),
+        p0_succ=jnp.asarray(p0_succ), p0_cdf=jnp.asarray(p0_cdf, dtype),
+        pi0_cdf=jnp.asarray(np.cumsum(np.asarray(pi0, np.float64), -1), dtype),
+    )
+
+
+@struct.dataclass
 class QLearningConfig:
     """One tabular agent.
 
@@ -46,11 +85,14 @@ class QLearningConfig:
       eval_every: K, steps between exact evaluations (static; divides num_steps).
       max_episode_steps: step cap per episode, 0 for none (static).
       max_episodes: how many episode returns are kept (static).
+      tables: the sampler's view of ``mdp`` and ``pi0`` (:func:`sampling_tables`; built by
+        :func:`qlearning_config`).
     """
 
     mdp: FiniteMDP
     pi0: jax.Array
     alpha: jax.Array
+    tables: SamplingTables
     criterion: jax.Array = 0
     lr: jax.Array = 0.5
     lr_power: jax.Array = 0.0
@@ -92,8 +134,9 @@ def qlearning_config(mdp: FiniteMDP, alpha=0.3, pi0=None, criterion="standard", 
     a = np.asarray(alpha, np.float64)
     if a.shape not in ((), (S,)):
         raise ValueError(f"argument 'alpha' must be a scalar or a state map of shape ({S},); got shape {a.shape}")
+    check_policy("pi0", pi0, mdp)
     cfg = QLearningConfig(
-        mdp=mdp, pi0=pi0, alpha=jnp.broadcast_to(jnp.asarray(a, dtype), (S,)),
+        mdp=mdp, pi0=pi0, alpha=jnp.broadcast_to(jnp.asarray(a, dtype), (S,)), tables=sampling_tables(mdp, pi0),
         criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32), **kw,
     )
     cfg = cfg.replace(**{k: jnp.asarray(getattr(cfg, k), dtype) for k in ("lr", "lr_power", "q_init", "betas")})
@@ -122,17 +165,15 @@ def _sample(cdf: jax.Array, u: jax.Array) -> jax.Array:
     return jnp.minimum(jnp.sum(cdf < u), cdf.shape[-1] - 1)
 
 
-def step(cfg: QLearningConfig, tables, state: AgentState, u: jax.Array):
+def step(cfg: QLearningConfig, state: AgentState, u: jax.Array):
     """One step of the paper's two-stage exploration and the three updates.
 
     Args:
-      tables: ``(P_cdf [S, A, S], pi0_cdf [S, A], p0_cdf [S])`` precomputed once.
       u: ``[4]`` uniforms: the coin X_t, π0's draw, the transition, the restart.
     Returns:
       ``(state, (finished, return))``.
     """
-    mdp, alpha, pi0 = cfg.mdp, cfg.alpha, cfg.pi0
-    P_cdf, pi0_cdf, p0_cdf = tables
+    mdp, alpha, pi0, tab = cfg.mdp, cfg.alpha, cfg.pi0, cfg.tables
     s, q, q_alpha = state.s, state.q, state.q_alpha
     is_sur = cfg.criterion == crit.SURROGATE
 
@@ -140,10 +181,10 @@ def step(cfg: QLearningConfig, tables, state: AgentState, u: jax.Array):
     a_chosen = jnp.argmax(q[s])
     # X_t ~ Bernoulli(1 - α(s_t)); a_env = a_chosen if X_t = 1, else a ~ π0(·|s_t)
     X = (u[0] < 1.0 - alpha[s]).astype(q.dtype)
-    a_env = jnp.where(X > 0, a_chosen, _sample(pi0_cdf[s], u[1]))
+    a_env = jnp.where(X > 0, a_chosen, _sample(tab.pi0_cdf[s], u[1]))
     # r_t, s_{t+1} <- ACT(a_env)
     r = mdp.r[s, a_env]
-    s_next = _sample(P_cdf[s, a_env], u[2])
+    s_next = tab.succ[s, a_env, _sample(tab.succ_cdf[s, a_env], u[2])]
     terminated = mdp.terminal[s_next].astype(q.dtype)
 
     # Step sizes η = c / (1 + n)^ω: per (s, a_env) for q, per s for q_α (all its entries move at each visit).
@@ -175,7 +216,7 @@ def step(cfg: QLearningConfig, tables, state: AgentState, u: jax.Array):
     slot = jnp.minimum(state.episodes, cfg.max_episodes - 1)
     keep = finished & (state.episodes < cfg.max_episodes)
     returns = state.returns.at[slot].set(jnp.where(keep, ep_return, state.returns[slot]))
-    s_restart = _sample(p0_cdf, u[3])
+    s_restart = tab.p0_succ[_sample(tab.p0_cdf, u[3])]
 
     new = AgentState(
         q=q_new,
@@ -253,17 +294,23 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
       episodes finished in each block; NaN if none), ``episode_returns [max_episodes]``,
       ``episodes`` (count), the final ``q`` and ``q_alpha``, and the exact ``v_star_start``.
     """
-    mdp = cfg.mdp
-    tables = (jnp.cumsum(mdp.P, -1), jnp.cumsum(cfg.pi0, -1), jnp.cumsum(mdp.p0))
+    mdp, tab = cfg.mdp, cfg.tables
     exact = exact_solution(cfg)
     k_start, k_run = jax.random.split(key)
-    state = init_state(cfg, _sample(tables[2], jax.random.uniform(k_start, dtype=mdp.r.dtype)))
+    state = init_state(cfg, tab.p0_succ[_sample(tab.p0_cdf, jax.random.uniform(k_start, dtype=mdp.r.dtype))])
     K, n_blocks = cfg.eval_every, cfg.num_steps // cfg.eval_every
 
+    # Randomness is drawn per chunk of C steps ([C, 4] uniforms from the chunk's own key): one
+    # RNG call per chunk, and a chunk small enough to stay in cache when vmapped over agents.
+    C = max(c for c in range(1, min(K, 64) + 1) if K % c == 0)
+
+    def chunk(state, c):
+        u = jax.random.uniform(jax.random.fold_in(k_run, c), (C, 4), dtype=mdp.r.dtype)
+        return jax.lax.scan(lambda st, ui: step(cfg, st, ui), state, u)
+
     def block(state, b):
-        # All of a block's randomness in one draw: [K, 4] uniforms from the block's own key.
-        u = jax.random.uniform(jax.random.fold_in(k_run, b), (K, 4), dtype=mdp.r.dtype)
-        state, (finished, ret) = jax.lax.scan(lambda st, ui: step(cfg, tables, st, ui), state, u)
+        state, (finished, ret) = jax.lax.scan(chunk, state, b * (K // C) + jnp.arange(K // C))
+        finished, ret = finished.reshape(-1), ret.reshape(-1)
         n_fin = jnp.sum(finished)
         mean_ret = jnp.where(n_fin > 0, jnp.sum(jnp.where(finished, ret, 0.0)) / jnp.maximum(n_fin, 1), jnp.nan)
         return state, (evaluate(cfg, exact, state), mean_ret)
