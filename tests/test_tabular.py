@@ -39,7 +39,7 @@ V_PI0_S0 = 0.25 * 1.0 + 0.75 * 2.0            # Σ π0 q(s0, ·)
 @pytest.mark.parametrize("name", ["standard", "expected", "surrogate"])
 def test_greedy_step_updates_by_hand(name):
     """X = 1 (u0 < 1-α): a_env = a_chosen = a1, s' = s0, r = 0.5."""
-    new = one_step(name, [0.1, 0.0, 0.5, 0.0], Q, QA)
+    new = one_step(name, [0.1, 0.5], Q, QA)
     if name == "standard":
         y = 0.5 + GAMMA * 2.0                                  # r + γ max q(s0)
     else:
@@ -60,8 +60,8 @@ def test_greedy_step_updates_by_hand(name):
 
 @pytest.mark.parametrize("name", ["standard", "expected", "surrogate"])
 def test_exploring_step_updates_by_hand(name):
-    """X = 0 (u0 > 1-α), π0 draws a0 (u1 < 0.25): a_env = a0 ≠ a_chosen = a1, s' = s1, r = 1."""
-    new = one_step(name, [0.95, 0.1, 0.5, 0.0], Q, QA)
+    """X = 0 (u0 = 0.81 > 1-α), π0 draws a0 ((u0 - 0.8)/0.2 = 0.05 < 0.25): a_env = a0 ≠ a_chosen = a1, s' = s1."""
+    new = one_step(name, [0.81, 0.5], Q, QA)
     v1, v1_pi0 = 3.0, 0.25 * 3.0 + 0.75 * 0.5
     y = 1.0 + GAMMA * (v1 if name == "standard" else (1 - ALPHA) * v1 + ALPHA * v1_pi0)
     want = np.array(Q)
@@ -80,9 +80,21 @@ def test_termination_stops_the_bootstrap_and_restarts():
     mdp = two_state_mdp()
     cfg = qlearning_config(mdp, alpha=0.0, criterion="expected", lr=1.0, num_steps=1, eval_every=1)
     st = init_state(cfg, jnp.asarray(1)).replace(q=jnp.asarray([[0.0, 0.0], [0.0, 1.0], [0.0, 0.0]]))
-    new, (finished, ret) = step(cfg, st, jnp.asarray([0.5, 0.5, 0.5, 0.5]))
+    new, (finished, ret) = step(cfg, st, jnp.asarray([0.5, 0.5]))
     np.testing.assert_allclose(new.q[1, 1], 2.0)        # lr 1: y = r + 0
     assert bool(finished) and float(ret) == 2.0 and int(new.s) == 0 and int(new.episodes) == 1
+
+
+def test_one_uniform_serves_two_draws_exactly():
+    """The rescaled remainder of an inverse-CDF draw is uniform and independent of the draw."""
+    from ecjax.tabular.qlearning import _sample_and_rest
+    cdf = jnp.asarray([0.2, 0.5, 1.0])
+    u = jax.random.uniform(jax.random.key(0), (200_000,))
+    k, rest = jax.vmap(lambda x: _sample_and_rest(cdf, x))(u)
+    np.testing.assert_allclose(np.bincount(np.asarray(k)) / u.size, [0.2, 0.3, 0.5], atol=0.005)
+    for j in range(3):
+        r = np.asarray(rest)[np.asarray(k) == j]
+        np.testing.assert_allclose([r.mean(), (r < 0.25).mean()], [0.5, 0.25], atol=0.01)
 
 
 def test_criterion_table():
@@ -176,3 +188,31 @@ class TestBadInput:
             sweep(train, cfg, grid(alpha=np.array([[0.1, 0.1, 0.1], [0.1, -0.2, 0.1]])))
         with pytest.raises(ValueError, match="'criterion'"):
             sweep(train, cfg, grid(criterion=[0, 3]))
+
+
+@pytest.mark.parametrize("argv, word", [(["--seeds", "1"], "--seeds"), (["--steps", "100", "--eval-every", "30"], "--eval-every"),
+                                        (["--lr", "0"], "--lr"), (["--name", "a/b"], "--name")])
+def test_learning_study_refuses_bad_input_and_writes_nothing(tmp_path, capsys, argv, word):
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import cliff_learning
+    with pytest.raises(SystemExit) as e:
+        cliff_learning.main(argv + ["--out", str(tmp_path)])
+    assert e.value.code == 2 and word in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_learners_reach_the_exact_alpha_optimum_on_t_cliff_walking():
+    """Decaying step sizes, 1.5M steps: Expected and Surrogate α-QL play the 0.3-optimal mixture
+    (|v^{π^α(π̂,π0)}(s0) - v*_α(s0)| < 0.01), Q-learning's greedy policy is optimal."""
+    from ecjax.envs.cliff import t_cliff_walking
+    mdp, layout = t_cliff_walking()
+    cfg = qlearning_config(mdp, alpha=0.3, lr=1.0, lr_power=0.6, q_init=1.0, num_steps=1_500_000, eval_every=500_000)
+    res = sweep(train, cfg, grid(criterion=[0, 1, 2]), seeds=3)
+    v_alpha = float(al.alpha_optimal(mdp, 0.3, cfg.pi0).v[layout.start])
+    v_star = float(bm.solve(mdp).v[layout.start])
+    for c in (1, 2):
+        np.testing.assert_allclose(res.select(criterion=c).metrics["v_mix"][:, -1], v_alpha, atol=0.01)
+    np.testing.assert_allclose(res.select(criterion=0).metrics["v_greedy"][:, -1], v_star, atol=1e-6)

@@ -122,6 +122,13 @@ def _atomic_write(path: Path, write) -> None:
         os.close(dfd)
 
 
+def save_json(obj: Any, path: str | os.PathLike) -> Path:
+    """Writes ``obj`` as JSON to ``path`` atomically (for benchmark records and the like)."""
+    path = Path(path)
+    _atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2, default=str).encode()))
+    return path
+
+
 def _table(result: SweepResult) -> pd.DataFrame:
     frame = result.to_frame()
     for k in result.curve_metrics:

@@ -165,11 +165,24 @@ def _sample(cdf: jax.Array, u: jax.Array) -> jax.Array:
     return jnp.minimum(jnp.sum(cdf < u), cdf.shape[-1] - 1)
 
 
+def _sample_and_rest(cdf: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Inverse-CDF draw, and the uniform's position inside the drawn cell, rescaled to [0, 1).
+
+    Given the draw, that position is again uniform and independent of it, so one uniform
+    can serve a second, later draw exactly (it halves the random numbers a step needs).
+    """
+    k = _sample(cdf, u)
+    lo = jnp.where(k > 0, cdf[jnp.maximum(k - 1, 0)], 0.0)
+    width = cdf[k] - lo
+    return k, jnp.clip((u - lo) / jnp.where(width > 0, width, 1.0), 0.0, 1.0 - jnp.finfo(u.dtype).epsneg)
+
+
 def step(cfg: QLearningConfig, state: AgentState, u: jax.Array):
     """One step of the paper's two-stage exploration and the three updates.
 
     Args:
-      u: ``[4]`` uniforms: the coin X_t, π0's draw, the transition, the restart.
+      u: ``[2]`` uniforms: one for the coin X_t and π0's draw, one for the transition and the restart
+        (each second draw reuses its uniform's rescaled remainder, see :func:`_sample_and_rest`).
     Returns:
       ``(state, (finished, return))``.
     """
@@ -181,10 +194,12 @@ def step(cfg: QLearningConfig, state: AgentState, u: jax.Array):
     a_chosen = jnp.argmax(q[s])
     # X_t ~ Bernoulli(1 - α(s_t)); a_env = a_chosen if X_t = 1, else a ~ π0(·|s_t)
     X = (u[0] < 1.0 - alpha[s]).astype(q.dtype)
-    a_env = jnp.where(X > 0, a_chosen, _sample(tab.pi0_cdf[s], u[1]))
+    u_pi0 = (u[0] - (1.0 - alpha[s])) / jnp.maximum(alpha[s], jnp.finfo(q.dtype).tiny)  # uniform given X_t = 0
+    a_env = jnp.where(X > 0, a_chosen, _sample(tab.pi0_cdf[s], u_pi0))
     # r_t, s_{t+1} <- ACT(a_env)
     r = mdp.r[s, a_env]
-    s_next = tab.succ[s, a_env, _sample(tab.succ_cdf[s, a_env], u[2])]
+    j, u_restart = _sample_and_rest(tab.succ_cdf[s, a_env], u[1])
+    s_next = tab.succ[s, a_env, j]
     terminated = mdp.terminal[s_next].astype(q.dtype)
 
     # Step sizes η = c / (1 + n)^ω: per (s, a_env) for q, per s for q_α (all its entries move at each visit).
@@ -216,7 +231,7 @@ def step(cfg: QLearningConfig, state: AgentState, u: jax.Array):
     slot = jnp.minimum(state.episodes, cfg.max_episodes - 1)
     keep = finished & (state.episodes < cfg.max_episodes)
     returns = state.returns.at[slot].set(jnp.where(keep, ep_return, state.returns[slot]))
-    s_restart = tab.p0_succ[_sample(tab.p0_cdf, u[3])]
+    s_restart = tab.p0_succ[_sample(tab.p0_cdf, u_restart)]
 
     new = AgentState(
         q=q_new,
@@ -300,12 +315,12 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
     state = init_state(cfg, tab.p0_succ[_sample(tab.p0_cdf, jax.random.uniform(k_start, dtype=mdp.r.dtype))])
     K, n_blocks = cfg.eval_every, cfg.num_steps // cfg.eval_every
 
-    # Randomness is drawn per chunk of C steps ([C, 4] uniforms from the chunk's own key): one
+    # Randomness is drawn per chunk of C steps ([C, 2] uniforms from the chunk's own key): one
     # RNG call per chunk, and a chunk small enough to stay in cache when vmapped over agents.
     C = max(c for c in range(1, min(K, 64) + 1) if K % c == 0)
 
     def chunk(state, c):
-        u = jax.random.uniform(jax.random.fold_in(k_run, c), (C, 4), dtype=mdp.r.dtype)
+        u = jax.random.uniform(jax.random.fold_in(k_run, c), (C, 2), dtype=mdp.r.dtype)
         return jax.lax.scan(lambda st, ui: step(cfg, st, ui), state, u)
 
     def block(state, b):
