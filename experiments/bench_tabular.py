@@ -46,7 +46,7 @@ def numpy_learner(mdp, alpha_maps, criteria, steps, lr, q_init, rng):
         rew, s2 = r[s, a_env], succ[s, a_env]
         done = term[s2]
         qn = q[idx, s2]
-        expl = (1 - alpha_maps[idx, s2]) * qn.max(-1) + alpha_maps[idx, s2] * qn @ pi0
+        expl = (1 - alpha_maps[idx, s2]) * qn.max(-1) + alpha_maps[idx, s2] * (qn @ pi0)
         v = np.where(criteria == 0, qn.max(-1), expl)
         y = rew + gamma * (1 - done) * v
         y_a = rew + gamma * (1 - done) * qa[idx, s2].max(-1)
