@@ -205,11 +205,11 @@ def test_learning_study_refuses_bad_input_and_writes_nothing(tmp_path, capsys, a
 
 @pytest.mark.slow
 def test_learners_reach_the_exact_alpha_optimum_on_t_cliff_walking():
-    """Decaying step sizes, 1.5M steps: Expected and Surrogate α-QL play the 0.3-optimal mixture
+    """Decaying step sizes η = 1/(1+n)^0.51, 3M steps: Expected and Surrogate α-QL play the 0.3-optimal mixture
     (|v^{π^α(π̂,π0)}(s0) - v*_α(s0)| < 0.01), Q-learning's greedy policy is optimal."""
     from ecjax.envs.cliff import t_cliff_walking
     mdp, layout = t_cliff_walking()
-    cfg = qlearning_config(mdp, alpha=0.3, lr=1.0, lr_power=0.6, q_init=1.0, num_steps=1_500_000, eval_every=500_000)
+    cfg = qlearning_config(mdp, alpha=0.3, lr=1.0, lr_power=0.51, q_init=1.0, num_steps=3_000_000, eval_every=1_000_000)
     res = sweep(train, cfg, grid(criterion=[0, 1, 2]), seeds=3)
     v_alpha = float(al.alpha_optimal(mdp, 0.3, cfg.pi0).v[layout.start])
     v_star = float(bm.solve(mdp).v[layout.start])
