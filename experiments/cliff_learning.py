@@ -29,7 +29,7 @@ from ecjax.dp import alpha as al  # noqa: E402
 from ecjax.dp import operators as bm  # noqa: E402
 from ecjax.envs.cliff import t_cliff_walking  # noqa: E402
 from ecjax.sweeps import axis, grid, save, sweep  # noqa: E402
-from ecjax.sweeps.store import check_name  # noqa: E402
+from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
 from ecjax.tabular.qlearning import qlearning_config, train  # noqa: E402
 
 LABELS = {crit.STANDARD: "Q-learning", crit.EXPECTED: "Expected (E)", crit.SURROGATE: "Surrogate (S)"}
@@ -43,8 +43,7 @@ def parse_args(argv=None):
     p.add_argument("--eval-every", type=int, default=5_000, help="K: steps between exact evaluations")
     p.add_argument("--lr", type=float, default=0.1, help="constant step size (> 0)")
     p.add_argument("--q-init", type=float, default=1.0, help="initial q (1 = the largest value: optimistic)")
-    p.add_argument("--out", default="results")
-    p.add_argument("--name", default="cliff_learning")
+    add_output_arguments(p, "cliff_learning")
     a = p.parse_args(argv)
     if a.seeds < 2:
         p.error(f"argument --seeds must be >= 2 (confidence bands); got {a.seeds}")
@@ -52,10 +51,7 @@ def parse_args(argv=None):
         p.error(f"arguments --steps and --eval-every must be >= 1 with --eval-every dividing --steps; got {a.steps}, {a.eval_every}")
     if not a.lr > 0:
         p.error(f"argument --lr must be > 0; got {a.lr}")
-    try:
-        check_name(a.name)
-    except ValueError as e:
-        p.error(f"argument --name: {e}")
+    check_output_arguments(p, a)
     return a
 
 

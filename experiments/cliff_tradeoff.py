@@ -33,7 +33,7 @@ from ecjax.dp.mdp import uniform_policy  # noqa: E402
 from ecjax.dp.tradeoff import TradeoffConfig, measure_tradeoff  # noqa: E402
 from ecjax.envs.cliff import t_cliff_walking  # noqa: E402
 from ecjax.sweeps import grid, save, sweep  # noqa: E402
-from ecjax.sweeps.store import check_name  # noqa: E402
+from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
 
 DEFAULT_DELTAS = (0.0, 0.001, 0.003, 0.01, 0.03, 0.1, 0.3)
 
@@ -45,8 +45,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seeds", type=int, default=3, help="seeds (each draws --num-random random perturbations)")
     p.add_argument("--num-random", type=int, default=64, help="random perturbations per agent")
     p.add_argument("--gamma", type=float, default=0.99, help="discount, in [0, 1)")
-    p.add_argument("--out", default="results", help="results root folder")
-    p.add_argument("--name", default="cliff_tradeoff", help="results sub-folder")
+    add_output_arguments(p, "cliff_tradeoff")
     args = p.parse_args(argv)
     # Refuse bad input before any work; nothing is written for a refused call.
     if args.alphas < 2:
@@ -59,10 +58,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f"argument --num-random must be >= 1; got {args.num_random}")
     if not 0.0 <= args.gamma < 1.0:
         p.error(f"argument --gamma must lie in [0, 1); got {args.gamma}")
-    try:
-        check_name(args.name)
-    except ValueError as e:
-        p.error(f"argument --name: {e}")
+    check_output_arguments(p, args)
     return args
 
 

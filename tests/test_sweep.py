@@ -95,6 +95,9 @@ def test_array_valued_and_zipped_axes():
     res = sweep(toy_run, ToyConfig(), g, seeds=1)
     frame = res.to_frame()
     assert list(frame["alpha_map"]) == ["zero", "ramp"]
+    # Selections compose, and labelled axes select by label.
+    one = res.select(alpha_map="ramp").select(alpha=0.5)
+    assert len(one) == 1 and list(one.to_frame()["alpha_map"]) == ["ramp"]
     np.testing.assert_allclose(frame["alpha"], [0.1, 0.5])
     assert res.axes["alpha_map"].shape == (2, 3)
 

@@ -24,6 +24,7 @@ class SweepResult:
       step_axes: ``{metric: [T]}`` the step axis of curve metrics, where given.
       timing: ``compile_s``, ``run_s``, ``wall_s`` of the sweep call.
       name: the sweep's name, if any.
+      axis_index: ``{axis name: [N]}`` each row's index into that axis' values.
     """
 
     grid: Grid
@@ -34,6 +35,7 @@ class SweepResult:
     step_axes: dict[str, np.ndarray]
     timing: dict[str, float]
     name: str | None = None
+    axis_index: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.seeds.shape[0])
@@ -50,8 +52,7 @@ class SweepResult:
     def axis_column(self, name: str) -> np.ndarray:
         """``[N]`` a table column for an axis: the value, or the label / index for array-valued axes."""
         ax = next(a for a in self.grid.axes if a.name == name)
-        idx = self.grid.indices()[name]
-        idx_rows = np.repeat(idx, len(self) // max(self.grid.size, 1))
+        idx_rows = self.axis_index[name]
         if ax.labels is not None:
             return np.asarray(ax.labels, dtype=object)[idx_rows]
         if ax.is_scalar:
@@ -80,6 +81,7 @@ class SweepResult:
         return dataclasses.replace(
             self,
             axes={k: v[mask] for k, v in self.axes.items()},
+            axis_index={k: v[mask] for k, v in self.axis_index.items()},
             seeds=self.seeds[mask],
             key_hash=self.key_hash[mask],
             metrics={k: v[mask] for k, v in self.metrics.items()},

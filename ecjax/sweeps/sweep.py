@@ -196,6 +196,7 @@ def sweep(
         step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()},
         timing={"compile_s": compile_s, "run_s": run_s, "wall_s": time.perf_counter() - t0},
         name=name,
+        axis_index={k: np.repeat(v, n_seeds) for k, v in g.indices().items()},
     )
 
 
