@@ -143,6 +143,14 @@ class TestBadInput:
         with pytest.raises(ValueError, match="'r' must have shape"):
             finite_mdp(self.P, np.zeros((2, 3)), 0.9)
 
+    def test_hand_built_mdp_with_inconsistent_shapes(self):
+        from ecjax.dp import alpha as al
+        from ecjax.dp.mdp import FiniteMDP
+        good = finite_mdp(self.P, self.r, 0.9)
+        bad = FiniteMDP(P=good.P[:, :, :1], r=good.r, gamma=good.gamma, terminal=good.terminal, p0=good.p0)
+        with pytest.raises(ValueError, match=r"'mdp.P' must have shape \(2, 2, 2\)"):
+            al.alpha_optimal(bad, 0.1, uniform_policy(2, 2))
+
     def test_p0_not_a_distribution(self):
         with pytest.raises(ValueError, match="'p0'"):
             finite_mdp(self.P, self.r, 0.9, p0=[0.7, 0.7])

@@ -21,11 +21,12 @@ from flax import struct
 from ecjax import _checks
 from ecjax.criterion import exploring_value
 from ecjax.dp import operators as bm
-from ecjax.dp.mdp import FiniteMDP, check_policy
+from ecjax.dp.mdp import FiniteMDP, assert_mdp_shapes, check_policy
 
 
 def check_alpha_inputs(mdp: FiniteMDP, alpha, pi0) -> None:
-    """Validates α (scalar or ``[S]`` in [0, 1]) and π0 (a policy of ``mdp``) when concrete."""
+    """Validates the MDP's shapes, α (scalar or ``[S]`` in [0, 1]) and π0 (a policy of ``mdp``) when concrete."""
+    assert_mdp_shapes(mdp)
     _checks.check_alpha("alpha", alpha, mdp.num_states)
     check_policy("pi0", pi0, mdp)
 

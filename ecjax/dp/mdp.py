@@ -165,8 +165,14 @@ def check_policy(name: str, pi: Any, mdp: FiniteMDP) -> None:
 
 
 def assert_mdp_shapes(mdp: FiniteMDP) -> None:
-    """Static shape consistency of an MDP (also usable on batched MDPs)."""
+    """Static shape consistency of an MDP built by hand (``FiniteMDP(...)`` skips :func:`finite_mdp`'s checks).
+
+    Raises ``ValueError`` naming the field; works on batched MDPs too (leading axes must agree).
+    """
     S, A = mdp.r.shape[-2:]
-    chex.assert_shape(mdp.P, (*mdp.r.shape[:-2], S, A, S))
-    chex.assert_shape(mdp.terminal, (*mdp.r.shape[:-2], S))
-    chex.assert_shape(mdp.p0, (*mdp.r.shape[:-2], S))
+    lead = mdp.r.shape[:-2]
+    for name, want in (("P", (*lead, S, A, S)), ("terminal", (*lead, S)), ("p0", (*lead, S))):
+        try:
+            chex.assert_shape(getattr(mdp, name), want)
+        except AssertionError:
+            raise ValueError(f"argument 'mdp.{name}' must have shape {want}; got {np.shape(getattr(mdp, name))}") from None

@@ -25,7 +25,7 @@ from ecjax import _checks
 from ecjax import criterion as crit
 from ecjax.dp import alpha as al
 from ecjax.dp import operators as bm
-from ecjax.dp.mdp import FiniteMDP, check_policy
+from ecjax.dp.mdp import FiniteMDP, assert_mdp_shapes, check_policy
 
 
 @struct.dataclass
@@ -105,6 +105,7 @@ class QLearningConfig:
 
     def check(self) -> None:
         """Refuses bad values before any work (see :mod:`ecjax._checks`)."""
+        assert_mdp_shapes(self.mdp)
         S, A = self.mdp.num_states, self.mdp.num_actions
         if np.shape(self.alpha) != (S,):
             raise ValueError(f"argument 'alpha' must be a state map α(s) of shape ({S},); got shape {np.shape(self.alpha)} "
