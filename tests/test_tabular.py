@@ -55,7 +55,7 @@ def test_greedy_step_updates_by_hand(name):
         np.testing.assert_allclose(new.q_alpha, want_a, atol=1e-12)
     else:
         np.testing.assert_allclose(new.q_alpha, QA, atol=0)     # q_α is not learned
-    assert int(new.s) == 0 and float(new.n_sa[0, 1]) == 1.0
+    assert int(new.s) == 0 and float(new.n_sa[0, 1]) == 0.0  # a constant η keeps no visit counts
 
 
 @pytest.mark.parametrize("name", ["standard", "expected", "surrogate"])
@@ -73,6 +73,22 @@ def test_exploring_step_updates_by_hand(name):
         want_a[0, :] = (1 - LR) * np.array(QA[0]) + LR * ya      # X = 0: every entry takes the sample
         np.testing.assert_allclose(new.q_alpha, want_a, atol=1e-12)
     assert int(new.s) == 1
+
+
+def test_decaying_step_size_averages_the_targets():
+    """η = 1/(1+n): the first visit takes its target, the second averages both (Σ η = ∞, Σ η² < ∞)."""
+    mdp = two_state_mdp()
+    cfg = qlearning_config(mdp, alpha=0.0, criterion="standard", lr=1.0, lr_power=1.0, num_steps=1, eval_every=1)
+    assert cfg.decaying_lr
+    st = init_state(cfg, jnp.asarray(0)).replace(q=jnp.asarray([[0.0, 3.0], [0.0, 0.0], [0.0, 0.0]]))
+    st, _ = step(cfg, st, jnp.asarray([0.5, 0.5]))     # greedy a1: s0 -> s0, r 0.5, y = 0.5 + 0.9 * 3
+    y1 = 0.5 + 0.9 * 3.0
+    np.testing.assert_allclose(st.q[0, 1], y1)
+    st, _ = step(cfg, st, jnp.asarray([0.5, 0.5]))     # again, η = 1/2
+    np.testing.assert_allclose(st.q[0, 1], 0.5 * y1 + 0.5 * (0.5 + 0.9 * y1))
+    assert float(st.n_sa[0, 1]) == 2.0 and float(st.n_s[0]) == 2.0
+    with pytest.raises(ValueError, match="'decaying_lr'"):
+        qlearning_config(mdp, lr_power=0.7, decaying_lr=False)
 
 
 def test_termination_stops_the_bootstrap_and_restarts():
@@ -139,7 +155,7 @@ def test_learned_policies_are_alpha_optimal(converged):
 
 def test_seeds_differ_same_seed_identical_and_alone_equals_in_a_1000_agent_sweep():
     mdp = random_mdp(jax.random.key(1), 4, 2, 0.8, dtype=jnp.float64)
-    cfg = qlearning_config(mdp, alpha=0.2, lr=0.3, num_steps=400, eval_every=100)
+    cfg = qlearning_config(mdp, alpha=0.2, lr=0.3, num_steps=400, eval_every=100, max_episodes=5)
     alphas = np.linspace(0.0, 0.5, 10)
     big = sweep(train, cfg, grid(criterion=[0, 1, 2], alpha=np.repeat(alphas[:, None], 4, 1)), seeds=34)
     assert len(big) == 1020
@@ -153,6 +169,17 @@ def test_seeds_differ_same_seed_identical_and_alone_equals_in_a_1000_agent_sweep
     np.testing.assert_array_equal(again.metrics["q_alpha"], alone.metrics["q_alpha"])
     qs = big.select(criterion=1).metrics["q"]
     assert len({q.tobytes() for q in qs}) == len(qs)  # every seed and α its own trajectory
+
+
+def test_episode_returns_are_recorded_in_order_up_to_max_episodes():
+    mdp = two_state_mdp()
+    cfg = qlearning_config(mdp, alpha=0.5, lr=0.5, num_steps=600, eval_every=200, max_episodes=5)
+    res = sweep(train, cfg, grid(criterion=[0, 1, 2]), seeds=4)
+    n_kept = np.sum(~np.isnan(res.metrics["episode_returns"]), axis=1)
+    assert np.all(res.metrics["episodes"] > 5)
+    np.testing.assert_array_equal(n_kept, np.minimum(res.metrics["episodes"], 5))
+    # A finished episode from s0 pays at most 2 (reaching the terminal) plus 1 and 0.5 on the way.
+    assert np.all(res.metrics["episode_returns"][:, :5] > 0.0)
 
 
 class TestBadInput:

@@ -78,9 +78,11 @@ class QLearningConfig:
       criterion: ``[]`` int, 0 Q-learning, 1 Expected α-QL, 2 Surrogate α-QL.
       lr: step-size scale c, > 0.
       lr_power: ω in η = c / (1 + n(s,a))^ω; 0 is a constant step size, ω ∈ (½, 1]
-        satisfies Σ η = ∞ and Σ η² < ∞ per (s, a).
+        satisfies Σ η = ∞ and Σ η² < ∞ per (s, a).  Used only with ``decaying_lr``.
       q_init: initial value of every entry of q and q_α.
       betas: ``[B]`` exploration levels at which the greedy policy is also evaluated.
+      decaying_lr: keep visit counts and decay η with them (static; :func:`qlearning_config` sets it
+        when ``lr_power != 0``).  Constant-η runs skip the counts, two scatters per step.
       num_steps: training steps (static).
       eval_every: K, steps between exact evaluations (static; divides num_steps).
       max_episode_steps: step cap per episode, 0 for none (static).
@@ -98,6 +100,7 @@ class QLearningConfig:
     lr_power: jax.Array = 0.0
     q_init: jax.Array = 0.0
     betas: jax.Array = struct.field(default_factory=lambda: jnp.asarray([0.0]))
+    decaying_lr: bool = struct.field(pytree_node=False, default=False)
     num_steps: int = struct.field(pytree_node=False, default=10_000)
     eval_every: int = struct.field(pytree_node=False, default=1_000)
     max_episode_steps: int = struct.field(pytree_node=False, default=0)
@@ -116,6 +119,9 @@ class QLearningConfig:
             crit.criterion_index(np.asarray(self.criterion).item())
         _checks.check_range("lr", self.lr, 0.0, np.inf, lo_open=True)
         _checks.check_range("lr_power", self.lr_power, 0.0, 1.0)
+        if not self.decaying_lr and _checks.is_concrete(self.lr_power) and np.any(np.asarray(self.lr_power) != 0):
+            raise ValueError("argument 'lr_power' is non-zero but 'decaying_lr' is False; set decaying_lr=True "
+                             "(it is static: the counts it needs are only kept when it is on)")
         _checks.check_range("betas", self.betas, 0.0, 1.0)
         _checks.check_positive_int("num_steps", self.num_steps)
         _checks.check_positive_int("eval_every", self.eval_every)
@@ -136,6 +142,8 @@ def qlearning_config(mdp: FiniteMDP, alpha=0.3, pi0=None, criterion="standard", 
     if a.shape not in ((), (S,)):
         raise ValueError(f"argument 'alpha' must be a scalar or a state map of shape ({S},); got shape {a.shape}")
     check_policy("pi0", pi0, mdp)
+    if "lr_power" in kw and "decaying_lr" not in kw:
+        kw["decaying_lr"] = bool(np.any(np.asarray(kw["lr_power"]) != 0))
     cfg = QLearningConfig(
         mdp=mdp, pi0=pi0, alpha=jnp.broadcast_to(jnp.asarray(a, dtype), (S,)), tables=sampling_tables(mdp, pi0),
         criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32), **kw,
@@ -204,8 +212,11 @@ def step(cfg: QLearningConfig, state: AgentState, u: jax.Array):
     terminated = mdp.terminal[s_next].astype(q.dtype)
 
     # Step sizes η = c / (1 + n)^ω: per (s, a_env) for q, per s for q_α (all its entries move at each visit).
-    eta = cfg.lr / (1.0 + state.n_sa[s, a_env]) ** cfg.lr_power
-    eta_alpha = cfg.lr / (1.0 + state.n_s[s]) ** cfg.lr_power
+    if cfg.decaying_lr:
+        eta = cfg.lr / (1.0 + state.n_sa[s, a_env]) ** cfg.lr_power
+        eta_alpha = cfg.lr / (1.0 + state.n_s[s]) ** cfg.lr_power
+    else:
+        eta = eta_alpha = cfg.lr
 
     # y_t <- r_t + γ(1-α) v(s_{t+1}) + γα v^{π0}(s_{t+1})   (Expected and Surrogate);  r_t + γ v(s_{t+1})  (Q-learning)
     # Surrogate's q is "updated exactly as in Expected α-QL"; its own criterion applies to q_α below.
@@ -229,22 +240,19 @@ def step(cfg: QLearningConfig, state: AgentState, u: jax.Array):
     t_ep = state.t_episode + 1
     truncated = (cfg.max_episode_steps > 0) & (t_ep >= cfg.max_episode_steps)
     finished = (terminated > 0) | truncated
-    slot = jnp.minimum(state.episodes, cfg.max_episodes - 1)
-    keep = finished & (state.episodes < cfg.max_episodes)
-    returns = state.returns.at[slot].set(jnp.where(keep, ep_return, state.returns[slot]))
     s_restart = tab.p0_succ[_sample(tab.p0_cdf, u_restart)]
 
     new = AgentState(
         q=q_new,
         q_alpha=q_alpha_new,
-        n_sa=state.n_sa.at[s, a_env].add(1.0),
-        n_s=state.n_s.at[s].add(1.0),
+        n_sa=state.n_sa.at[s, a_env].add(1.0) if cfg.decaying_lr else state.n_sa,
+        n_s=state.n_s.at[s].add(1.0) if cfg.decaying_lr else state.n_s,
         s=jnp.where(finished, s_restart, s_next),
         t_episode=jnp.where(finished, 0, t_ep),
         ep_return=jnp.where(finished, 0.0, ep_return),
         ep_discount=jnp.where(finished, 1.0, state.ep_discount * mdp.gamma),
         episodes=state.episodes + finished.astype(state.episodes.dtype),
-        returns=returns,
+        returns=state.returns,  # written once per block by train, from the steps' outputs
     )
     return new, (finished, ep_return)
 
@@ -325,8 +333,13 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
         return jax.lax.scan(lambda st, ui: step(cfg, st, ui), state, u)
 
     def block(state, b):
+        episodes_before = state.episodes
         state, (finished, ret) = jax.lax.scan(chunk, state, b * (K // C) + jnp.arange(K // C))
         finished, ret = finished.reshape(-1), ret.reshape(-1)
+        # The block's finished episodes, in order, go to the next free slots (those past max_episodes are dropped).
+        slot = episodes_before + jnp.cumsum(finished) - 1
+        slot = jnp.where(finished & (slot < cfg.max_episodes), slot, cfg.max_episodes)
+        state = state.replace(returns=state.returns.at[slot].set(ret, mode="drop"))
         n_fin = jnp.sum(finished)
         mean_ret = jnp.where(n_fin > 0, jnp.sum(jnp.where(finished, ret, 0.0)) / jnp.maximum(n_fin, 1), jnp.nan)
         return state, (evaluate(cfg, exact, state), mean_ret)
