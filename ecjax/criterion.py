@@ -27,6 +27,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ecjax._numerics import ordered_dot
+
 STANDARD, EXPECTED, SURROGATE = 0, 1, 2
 NAMES = ("standard", "expected", "surrogate")
 
@@ -37,6 +39,16 @@ def stored_action(criterion: jax.Array, a_chosen: jax.Array, a_env: jax.Array) -
     if jnp.ndim(a_env) > jnp.ndim(is_sur):  # continuous actions [..., d]
         is_sur = jnp.expand_dims(is_sur, -1)
     return jnp.where(is_sur, a_chosen, a_env)
+
+
+def policy_average(pi: jax.Array, q: jax.Array) -> jax.Array:
+    """``Σ_a π(a) q(a)`` over the last axis ``[..., A] -> [...]``, summed left to right.
+
+    Not a ``dot``: vmapped, its summation order depends on the batch size, and a one-ulp
+    change in a bootstrap later flips an argmax tie, so an agent's trajectory would depend
+    on which other agents share its call (:mod:`ecjax._numerics`).
+    """
+    return ordered_dot(pi, q)
 
 
 def exploring_value(v_greedy: jax.Array, v_explore: jax.Array, alpha: jax.Array) -> jax.Array:

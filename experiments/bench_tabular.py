@@ -1,7 +1,9 @@
 """Benchmark: agent-steps per second of the tabular learners, side by side in one run.
 
 1. ecjax, the full study configuration: 12,000 agents (2 α settings × 3 algorithms × 2,000 seeds)
-   in one ``sweep`` call (``jit(vmap(train))``), evaluation only at the start and the end.
+   in one ``sweep`` call (``jit(vmap(train))``), evaluation only at the start and the end; once with
+   all agents in one vmap and once run ``--batch-size`` at a time inside the same jit (``lax.map``),
+   which keeps each slice's state in cache (results identical, checked here).
 2. The same jitted learner run one agent at a time in a Python loop over seeds.
 3. A plain NumPy implementation of the same update, vectorised over the 12,000 agents,
    with a Python loop over steps.
@@ -65,10 +67,13 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--loop-agents", type=int, default=12, help="agents run one at a time in the Python loop")
     p.add_argument("--numpy-steps", type=int, default=300)
+    p.add_argument("--batch-size", type=int, default=250, help="agents per lax.map slice in the second sweep")
     p.add_argument("--out", default="results")
     a = p.parse_args(argv)
     if min(a.seeds, a.steps, a.loop_agents, a.numpy_steps) < 1:
         p.error("all counts must be >= 1")
+    if a.batch_size < 2:
+        p.error(f"argument --batch-size must be >= 2; got {a.batch_size}")
 
     mdp, layout = t_cliff_walking(dtype=np.float32)
     S = mdp.num_states
@@ -77,10 +82,16 @@ def main(argv=None):
     g = grid(axis("alpha", maps, labels=["0.3", "prior"]), criterion=[0, 1, 2])
     final = lambda c, k: train(c, k)["v_mix"][-1]
 
-    res = sweep(final, cfg, g, seeds=a.seeds)
-    n = len(res)
+    whole = sweep(final, cfg, g, seeds=a.seeds)
+    n = len(whole)
+    vmapped_whole = n * a.steps / whole.timing["run_s"]
+    print(f"ecjax sweep, one vmap: {n} agents × {a.steps} steps, run {whole.timing['run_s']:.2f}s: "
+          f"{vmapped_whole:.3g} agent-steps/s")
+    res = sweep(final, cfg, g, seeds=a.seeds, batch_size=a.batch_size)
     vmapped = n * a.steps / res.timing["run_s"]
-    print(f"ecjax sweep: {n} agents × {a.steps} steps, run {res.timing['run_s']:.2f}s: {vmapped:.3g} agent-steps/s")
+    identical = bool(np.array_equal(res.metrics["value"], whole.metrics["value"]))
+    print(f"ecjax sweep, {a.batch_size} agents at a time: run {res.timing['run_s']:.2f}s: {vmapped:.3g} agent-steps/s "
+          f"(results identical to one vmap: {identical})")
 
     one = jax.jit(final)
     c1 = cfg.replace(criterion=jnp.asarray(1), alpha=jnp.asarray(maps[1], jnp.float32))
@@ -103,10 +114,13 @@ def main(argv=None):
     record = {
         "benchmark": "tabular learners on T-Cliff-Walking, full study configuration",
         "agents": n, "steps": a.steps,
-        "agent_steps_per_s": {"ecjax_vmapped_sweep": vmapped, "python_loop_jitted": loop, "numpy_vectorised": npy},
-        "ratios": {"vmapped_over_loop": vmapped / loop, "vmapped_over_numpy": vmapped / npy},
+        "agent_steps_per_s": {"ecjax_vmapped_sweep": vmapped, "ecjax_one_vmap": vmapped_whole,
+                              "python_loop_jitted": loop, "numpy_vectorised": npy},
+        "ratios": {"vmapped_over_loop": vmapped / loop, "vmapped_over_numpy": vmapped / npy,
+                   "sliced_over_one_vmap": vmapped / vmapped_whole},
+        "batch_size": a.batch_size, "sliced_results_identical": identical,
         "target_agent_steps_per_s": 1e7, "meets_target": vmapped >= 1e7,
-        "sweep_timing": res.timing, "numpy_steps": a.numpy_steps, "loop_agents": a.loop_agents,
+        "sweep_timing": res.timing, "one_vmap_timing": whole.timing, "numpy_steps": a.numpy_steps, "loop_agents": a.loop_agents,
         **provenance(),
     }
     save_json(record, out / "benchmark.json")

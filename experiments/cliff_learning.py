@@ -43,6 +43,8 @@ def parse_args(argv=None):
     p.add_argument("--eval-every", type=int, default=5_000, help="K: steps between exact evaluations")
     p.add_argument("--lr", type=float, default=0.1, help="constant step size (> 0)")
     p.add_argument("--q-init", type=float, default=1.0, help="initial q (1 = the largest value: optimistic)")
+    p.add_argument("--batch-size", type=int, default=250,
+                   help="agents run at a time inside the one compiled call (speed only; results do not change)")
     add_output_arguments(p, "cliff_learning")
     a = p.parse_args(argv)
     if a.seeds < 2:
@@ -51,6 +53,8 @@ def parse_args(argv=None):
         p.error(f"arguments --steps and --eval-every must be >= 1 with --eval-every dividing --steps; got {a.steps}, {a.eval_every}")
     if not a.lr > 0:
         p.error(f"argument --lr must be > 0; got {a.lr}")
+    if a.batch_size < 2:
+        p.error(f"argument --batch-size must be >= 2; got {a.batch_size}")
     check_output_arguments(p, a)
     return a
 
@@ -72,7 +76,8 @@ def main(argv=None) -> Path:
     g = grid(axis("alpha", np.stack(list(maps.values())), labels=list(maps)), criterion=[0, 1, 2])
     steps = np.arange(0, args.steps + 1, args.eval_every)
     run = lambda c, key: {k: v for k, v in train(c, key).items() if k in KEEP}
-    res = sweep(run, cfg, g, seeds=args.seeds, step_axes={k: steps for k in KEEP if k != "episodes"}, name=args.name)
+    res = sweep(run, cfg, g, seeds=args.seeds, step_axes={k: steps for k in KEEP if k != "episodes"},
+                name=args.name, batch_size=args.batch_size)
     agent_steps = len(res) * args.steps
 
     # Exact reference values (float64 would change them by < 1e-5).

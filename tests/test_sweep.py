@@ -170,3 +170,17 @@ def test_summary_gives_mean_and_confidence_interval():
     x = res.metric("final", alpha=0.9)
     np.testing.assert_allclose(s["final"][1], x.mean())
     assert 0 < s["final_ci"][1] < 3 * x.std()
+
+
+def test_batch_size_is_checked_and_never_changes_results():
+    cfg = ToyConfig()
+    with pytest.raises(ValueError, match="batch_size"):
+        sweep(toy_run, cfg, grid(alpha=[0.1, 0.2]), seeds=3, batch_size=1)
+    with pytest.raises(ValueError, match="batch_size"):
+        sweep(toy_run, cfg, grid(alpha=[0.1, 0.2]), seeds=3, batch_size=2.5)
+    whole = sweep(toy_run, cfg, grid(alpha=[0.1, 0.2, 0.3]), seeds=5)
+    for bs in (2, 4, 15, 100):
+        part = sweep(toy_run, cfg, grid(alpha=[0.1, 0.2, 0.3]), seeds=5, batch_size=bs)
+        assert len(part) == 15
+        for k in whole.metrics:
+            np.testing.assert_array_equal(part.metrics[k], whole.metrics[k])

@@ -10,7 +10,8 @@ from ecjax import criterion as crit
 from ecjax.dp import alpha as al
 from ecjax.dp import operators as bm
 from ecjax.dp.mdp import finite_mdp, random_mdp
-from ecjax.sweeps import grid, sweep
+from ecjax.envs.cliff import t_cliff_walking
+from ecjax.sweeps import axis, grid, sweep
 from ecjax.tabular.qlearning import init_state, qlearning_config, step, train
 
 
@@ -169,6 +170,25 @@ def test_seeds_differ_same_seed_identical_and_alone_equals_in_a_1000_agent_sweep
     np.testing.assert_array_equal(again.metrics["q_alpha"], alone.metrics["q_alpha"])
     qs = big.select(criterion=1).metrics["q"]
     assert len({q.tobytes() for q in qs}) == len(qs)  # every seed and α its own trajectory
+
+
+def test_float32_cliff_agent_is_bitwise_the_same_alone_in_a_big_sweep_and_in_slices():
+    # float32 T-Cliff with optimistic q_init: many argmax ties, so one ulp of difference in a
+    # bootstrap (a batch-size dependent reduction, or scalar code for a batch of one) would show.
+    mdp, layout = t_cliff_walking(dtype=np.float32)
+    maps = np.stack([np.full(mdp.num_states, 0.3), layout.prior_alpha()])
+    cfg = qlearning_config(mdp, lr=0.1, q_init=1.0, num_steps=2_000, eval_every=1_000, max_episodes=3)
+    g = grid(axis("alpha", maps, labels=["0.3", "prior"]), criterion=[0, 1, 2])
+    big = sweep(train, cfg, g, seeds=400)                       # 2,400 agents in one vmap
+    sliced = sweep(train, cfg, g, seeds=400, batch_size=7)      # lax.map slices of 7, the last one padded
+    for k in ("q", "q_alpha", "v_mix", "v_greedy", "episode_returns"):
+        np.testing.assert_array_equal(sliced.metrics[k], big.metrics[k], err_msg=k)
+    for c in (0, 1, 2):
+        one = sweep(train, cfg, grid(axis("alpha", maps[1:], labels=["prior"]), criterion=[c]), seeds=[123])
+        row = big.select(alpha="prior", criterion=c, seed=123)
+        np.testing.assert_array_equal(one.metrics["q"], row.metrics["q"])
+        np.testing.assert_array_equal(one.metrics["q_alpha"], row.metrics["q_alpha"])
+        np.testing.assert_array_equal(one.metrics["v_mix"], row.metrics["v_mix"])
 
 
 def test_episode_returns_are_recorded_in_order_up_to_max_episodes():

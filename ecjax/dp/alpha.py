@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from ecjax import _checks
-from ecjax.criterion import exploring_value
+from ecjax.criterion import exploring_value, policy_average
 from ecjax.dp import operators as bm
 from ecjax.dp.mdp import FiniteMDP, assert_mdp_shapes, check_policy
 
@@ -78,7 +78,7 @@ def explore_value(q: jax.Array, alpha: jax.Array, pi0: jax.Array) -> jax.Array:
     the target of Expected α-Q-learning, α-DDQN's Expected target).
     """
     a = jnp.broadcast_to(jnp.asarray(alpha, q.dtype), q.shape[:1])
-    return exploring_value(jnp.max(q, axis=-1), jnp.sum(pi0 * q, axis=-1), a)
+    return exploring_value(jnp.max(q, axis=-1), policy_average(pi0, q), a)
 
 
 def bellman_expected_q(mdp: FiniteMDP, alpha: jax.Array, pi0: jax.Array, q: jax.Array) -> jax.Array:

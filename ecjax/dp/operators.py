@@ -3,6 +3,8 @@
 Notation follows the paper: ``T^π v = r^π + γ P^π v``, ``T v = max_π T^π v``,
 the greedy set ``G(v) = {π : T^π v = T v}``.  Policies are ``π[S, A]`` arrays.
 All functions are pure, jittable and vmappable (over MDPs, policies, values).
+Contractions add in a fixed order (:mod:`ecjax._numerics`), so an exact value is
+the same to the bit whatever batch it is computed in.
 """
 
 from __future__ import annotations
@@ -11,27 +13,28 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from ecjax._numerics import ordered_dot, ordered_sum
 from ecjax.dp.mdp import FiniteMDP
 
 
 def r_pi(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
     """``[S]`` reward of policy ``pi[S, A]``: r^π(s) = Σ_a π(a|s) r(s,a)."""
-    return jnp.sum(pi * mdp.r, axis=-1)
+    return ordered_dot(pi, mdp.r)
 
 
 def P_pi(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
     """``[S, S']`` dynamics of policy ``pi``: P^π(s'|s) = Σ_a π(a|s) P(s'|s,a)."""
-    return jnp.einsum("sa,sat->st", pi, mdp.P)
+    return ordered_dot(pi[:, :, None], mdp.P, axis=1)
 
 
 def q_backup(mdp: FiniteMDP, v: jax.Array) -> jax.Array:
     """``[S, A]`` one-step look-ahead q(s,a) = r(s,a) + γ Σ_s' P(s'|s,a) v(s')."""
-    return mdp.r + mdp.gamma * jnp.einsum("sat,t->sa", mdp.P, v)
+    return mdp.r + mdp.gamma * ordered_dot(mdp.P, v)
 
 
 def bellman_pi(mdp: FiniteMDP, pi: jax.Array, v: jax.Array) -> jax.Array:
     """T^π v, ``[S]``."""
-    return jnp.sum(pi * q_backup(mdp, v), axis=-1)
+    return ordered_dot(pi, q_backup(mdp, v))
 
 
 def bellman(mdp: FiniteMDP, v: jax.Array) -> jax.Array:

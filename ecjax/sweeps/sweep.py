@@ -11,6 +11,15 @@ the agent's seed and grid point only, never on its position in the batch, so an
 agent gives the same result alone or inside any sweep.  Axes named in
 ``common_random_numbers`` are left out of the hash (agents that differ only in
 those axes share their randomness).
+
+Bitwise, too: XLA compiles a batch of one agent to scalar code whose float
+rounding (fused multiply-adds) can differ by an ulp from the vectorised code of
+any larger batch, and tabular learners amplify an ulp into a different argmax
+later.  So every compiled batch holds at least two agents (a lone agent is
+padded with a copy of itself, dropped afterwards), and the learners reduce in a
+fixed order (:func:`ecjax.criterion.policy_average`).  With ``batch_size`` the
+agents of one call are run ``batch_size`` at a time inside the same jit
+(``lax.map``), which keeps each slice's state in cache; results do not change.
 """
 
 from __future__ import annotations
@@ -113,6 +122,7 @@ def sweep(
     common_random_numbers: Sequence[str] = (),
     step_axes: Mapping[str, Any] | None = None,
     name: str | None = None,
+    batch_size: int | None = None,
 ) -> SweepResult:
     """Runs ``run(config', key)`` for every (grid point, seed) and returns one labelled table.
 
@@ -125,6 +135,9 @@ def sweep(
       common_random_numbers: axis names excluded from the key derivation.
       step_axes: ``{metric name: steps}`` for curve metrics (the x-axis of each curve).
       name: optional sweep name (kept in the result).
+      batch_size: run the vmapped agents this many at a time inside the one compiled call
+        (``lax.map``; the agent count is padded to a multiple).  ``None``: all at once.  Smaller
+        slices keep the agents' state in cache; it changes speed and memory, never results.
 
     Returns:
       A :class:`SweepResult` with one row per (grid point, seed), grid points in
@@ -136,6 +149,9 @@ def sweep(
     """
     g = as_grid(grid)
     seeds_arr = _seeds(seeds)
+    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer))
+                                   or batch_size < 2):
+        raise ValueError(f"argument 'batch_size' must be None or an integer >= 2; got {batch_size!r}")
     for n in common_random_numbers:
         if n not in g.names:
             raise ValueError(f"argument 'common_random_numbers' names '{n}', which is not a grid axis ({list(g.names)})")
@@ -177,14 +193,20 @@ def sweep(
                 c = _set(c, n, v)
             return run(c, key)
 
-        fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
+        # Pad to >= 2 agents (and to a multiple of the slice) with copies of the last one.
+        n = rows.size
+        bs = None if batch_size is None or batch_size >= n else batch_size
+        fn = jax.jit(_batched(one, bs))
+        width = max(2, n) if bs is None else -(-n // bs) * bs
+        pad = np.concatenate([np.arange(n), np.full(width - n, n - 1)])
+        args = (cfg, jax.tree.map(lambda v: v[pad], batched), keys[rows][pad])
         tc = time.perf_counter()
-        compiled = fn.lower(cfg, batched, keys[rows]).compile()
+        compiled = fn.lower(*args).compile()
         compile_s += time.perf_counter() - tc
         tr = time.perf_counter()
-        out = jax.block_until_ready(compiled(cfg, batched, keys[rows]))
+        out = jax.block_until_ready(compiled(*args))
         run_s += time.perf_counter() - tr
-        pieces.append((rows, jax.tree.map(np.asarray, out)))
+        pieces.append((rows, jax.tree.map(lambda x: np.asarray(x)[:n], out)))
 
     metrics = _assemble(pieces, N)
     return SweepResult(
@@ -198,6 +220,13 @@ def sweep(
         name=name,
         axis_index={k: np.repeat(v, n_seeds) for k, v in g.indices().items()},
     )
+
+
+def _batched(one: Callable, batch_size: int | None) -> Callable:
+    """``one(config, vals, key)`` over a leading agent axis of ``vals`` and ``key``."""
+    if batch_size is None:
+        return jax.vmap(one, in_axes=(None, 0, 0))
+    return lambda c, vals, keys: jax.lax.map(lambda vk: one(c, *vk), (vals, keys), batch_size=batch_size)
 
 
 def _flatten(tree: Any, prefix: str = "") -> dict[str, np.ndarray]:

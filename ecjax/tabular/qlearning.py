@@ -22,6 +22,7 @@ import numpy as np
 from flax import struct
 
 from ecjax import _checks
+from ecjax._numerics import ordered_dot, ordered_sum
 from ecjax import criterion as crit
 from ecjax.dp import alpha as al
 from ecjax.dp import operators as bm
@@ -221,7 +222,7 @@ def step(cfg: QLearningConfig, state: AgentState, u: jax.Array):
     # y_t <- r_t + γ(1-α) v(s_{t+1}) + γα v^{π0}(s_{t+1})   (Expected and Surrogate);  r_t + γ v(s_{t+1})  (Q-learning)
     # Surrogate's q is "updated exactly as in Expected α-QL"; its own criterion applies to q_α below.
     q_criterion = jnp.where(cfg.criterion == crit.STANDARD, crit.STANDARD, crit.EXPECTED)
-    v_next = crit.bootstrap(q_criterion, jnp.max(q[s_next]), jnp.dot(pi0[s_next], q[s_next]), alpha[s_next])
+    v_next = crit.bootstrap(q_criterion, jnp.max(q[s_next]), crit.policy_average(pi0[s_next], q[s_next]), alpha[s_next])
     y = crit.td_target(r, mdp.gamma, terminated, v_next)
     # q(s_t, a_env) <- (1 - η) q(s_t, a_env) + η y_t      (q always learns the executed action)
     q_new = q.at[s, a_env].set((1.0 - eta) * q[s, a_env] + eta * y)
@@ -283,7 +284,7 @@ def evaluate(cfg: QLearningConfig, exact: Exact, state: AgentState) -> dict[str,
     """Exact values at the start distribution of π̂, π^α(π̂, π0) and π^β(π̂, π0); errors of q and q_α."""
     pi_hat = learned_policy(cfg, state)
     p0, live = cfg.mdp.p0, ~cfg.mdp.terminal
-    value = lambda pi: jnp.dot(p0, bm.policy_evaluation(cfg.mdp, pi))
+    value = lambda pi: ordered_dot(p0, bm.policy_evaluation(cfg.mdp, pi))
     q_fix = jnp.where(cfg.criterion == crit.STANDARD, exact.q_star, exact.q_mix)
     sup = lambda d: jnp.max(jnp.where(live[:, None], jnp.abs(d), 0.0))
     return {
@@ -341,7 +342,7 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
         slot = jnp.where(finished & (slot < cfg.max_episodes), slot, cfg.max_episodes)
         state = state.replace(returns=state.returns.at[slot].set(ret, mode="drop"))
         n_fin = jnp.sum(finished)
-        mean_ret = jnp.where(n_fin > 0, jnp.sum(jnp.where(finished, ret, 0.0)) / jnp.maximum(n_fin, 1), jnp.nan)
+        mean_ret = jnp.where(n_fin > 0, ordered_sum(jnp.where(finished, ret, 0.0)) / jnp.maximum(n_fin, 1), jnp.nan)
         return state, (evaluate(cfg, exact, state), mean_ret)
 
     state, (curves, train_ret) = jax.lax.scan(block, state, jnp.arange(n_blocks))
@@ -354,5 +355,5 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
         "episodes": state.episodes,
         "q": state.q,
         "q_alpha": state.q_alpha,
-        "v_star_start": jnp.dot(mdp.p0, exact.v_star),
+        "v_star_start": ordered_dot(mdp.p0, exact.v_star),
     }

@@ -1,0 +1,35 @@
+"""Reductions whose bits do not depend on the batch they are vmapped in.
+
+XLA on CPU lowers a vmapped ``sum``, ``dot`` or ``einsum`` to kernels whose
+summation order depends on the batch size (vector width, tiling, BLAS blocking),
+so the same agent's numbers differ by an ulp alone and inside a sweep.  Learners
+amplify an ulp (a flipped argmax tie changes a whole trajectory), and exact
+evaluations should be exactly reproducible too.  These reductions add in one fixed
+order with elementwise ops, which XLA never reorders (no fast-math).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+_UNROLL = 16  # up to this many terms the adds are unrolled; beyond, a scan keeps the graph small
+
+
+def ordered_sum(x: jax.Array, axis: int = -1) -> jax.Array:
+    """``sum(x, axis)``, added left to right: ``[..., n, ...] -> [...]`` (0 for n = 0)."""
+    x = jnp.moveaxis(x, axis, 0)
+    n = x.shape[0]
+    if n == 0:
+        return jnp.zeros(x.shape[1:], x.dtype)
+    if n <= _UNROLL:
+        total = x[0]
+        for i in range(1, n):
+            total = total + x[i]
+        return total
+    return jax.lax.scan(lambda c, xi: (c + xi, None), x[0], x[1:])[0]
+
+
+def ordered_dot(w: jax.Array, x: jax.Array, axis: int = -1) -> jax.Array:
+    """``Σ_i w_i x_i`` over ``axis`` (broadcasting), in a fixed order: see :func:`ordered_sum`."""
+    return ordered_sum(w * x, axis)
