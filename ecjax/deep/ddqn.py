@@ -1,0 +1,382 @@
+"""DDQN, Expected α-DDQN and Surrogate α-DDQN (the appendix boxes), in one jittable ``train``.
+
+Read top to bottom: the config, the exploration schedule, one acting step (the
+boxes' first five lines), one update (their last five), the evaluation, and
+``train``: one ``lax.scan`` over evaluation blocks, each a scan over units of
+``train_every`` acting steps followed by one gradient step.
+
+The three learners differ only where :mod:`ecjax.criterion` says:
+
+* the action stored with a transition: ``a_env`` (DDQN, Expected) or ``a_chosen``
+  (Surrogate: "the change is merely the gathered data");
+* the next-state value: the double-Q value ``q(s', argmax_a q(s',a;θ); θ⁻)``, or,
+  for Expected, ``(1-α)`` of it plus ``α v^{π0}(s';θ⁻) = α Σ_a π0(a) q(s',a;θ⁻)``.
+
+The criterion is an integer leaf, like α, so one vmapped sweep holds all three.
+While ε anneals from ``eps_start`` to α, ``target_alpha`` says which α Expected's
+target uses: ``"final"`` (the constant α, as the paper's code does) or
+``"current"`` (the ε the transition was collected with, stored with it).
+The paper's theory is for a fixed α.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from ecjax import _checks
+from ecjax import criterion as crit
+from ecjax.deep import replay
+from ecjax.deep.networks import q_network
+from ecjax.envs import gym
+
+
+@struct.dataclass
+class DDQNConfig:
+    """One α-DDQN agent.
+
+    Leaves (vmappable sweep axes): ``env_params``, ``pi0 [A]``, ``alpha``, ``criterion``
+    (0 DDQN, 1 Expected, 2 Surrogate), ``lr``, ``gamma``, ``target_period`` (env steps
+    between θ⁻ ← θ), ``max_grad_norm``, ``eps_start``, ``eps_anneal_steps`` (env steps of the
+    linear ε schedule ``eps_start -> alpha``; 0: ε = α from the start), ``eval_eps`` (the test
+    ε, 0.001) and ``betas [B]`` (smaller explorations also tested).
+
+    Static (shapes and choices): the env, network and widths, ``num_steps`` (env steps per
+    agent, over all its envs), ``num_envs``, ``buffer_size``, ``batch_size``, ``learning_starts``
+    (env steps before the first update), ``train_every`` (acting steps per update; each acting
+    step steps all ``num_envs`` envs), ``eval_every`` (env steps between evaluations),
+    ``eval_envs`` × ``eval_steps`` (each evaluation runs that many envs that many steps per ε
+    and averages the episodes they finish), ``target_alpha``, ``obs_dtype`` (how the buffer
+    stores observations) and ``loss`` (``"huber"`` or ``"mse"``).
+    """
+
+    env_params: Any
+    pi0: jax.Array
+    alpha: jax.Array = 0.01
+    criterion: jax.Array = 0
+    lr: jax.Array = 1e-4
+    gamma: jax.Array = 0.99
+    target_period: jax.Array = 1000
+    max_grad_norm: jax.Array = 10.0
+    eps_start: jax.Array = 1.0
+    eps_anneal_steps: jax.Array = 0
+    eval_eps: jax.Array = 0.001
+    betas: jax.Array = struct.field(default_factory=lambda: jnp.zeros(0))
+    env: Any = struct.field(pytree_node=False, default=None)
+    env_name: str = struct.field(pytree_node=False, default="")
+    network: str = struct.field(pytree_node=False, default="minatar")
+    hidden: tuple = struct.field(pytree_node=False, default=(128,))
+    num_steps: int = struct.field(pytree_node=False, default=100_000)
+    num_envs: int = struct.field(pytree_node=False, default=1)
+    buffer_size: int = struct.field(pytree_node=False, default=10_000)
+    batch_size: int = struct.field(pytree_node=False, default=32)
+    learning_starts: int = struct.field(pytree_node=False, default=1_000)
+    train_every: int = struct.field(pytree_node=False, default=4)
+    eval_every: int = struct.field(pytree_node=False, default=10_000)
+    eval_envs: int = struct.field(pytree_node=False, default=8)
+    eval_steps: int = struct.field(pytree_node=False, default=1_000)
+    target_alpha: str = struct.field(pytree_node=False, default="final")
+    obs_dtype: str = struct.field(pytree_node=False, default="float32")
+    loss: str = struct.field(pytree_node=False, default="huber")
+
+    @property
+    def num_actions(self) -> int:
+        return self.env.num_actions
+
+    def check(self) -> None:
+        """Refuses bad values before anything is compiled (see :mod:`ecjax._checks`)."""
+        if self.env is None:
+            raise ValueError("argument 'env' is missing; build the config with ddqn_config(env_name, ...)")
+        A = self.num_actions
+        if np.shape(self.pi0) != (A,):
+            raise ValueError(f"argument 'pi0' must be a distribution over the game's {A} actions, shape ({A},); "
+                             f"got shape {np.shape(self.pi0)}")
+        _checks.check_distribution("pi0", self.pi0)
+        _checks.check_range("alpha", self.alpha, 0.0, 1.0)
+        if _checks.is_concrete(self.criterion):
+            crit.criterion_index(np.asarray(self.criterion).item())
+        _checks.check_range("lr", self.lr, 0.0, np.inf, lo_open=True)
+        _checks.check_range("gamma", self.gamma, 0.0, 1.0, hi_open=True)
+        if _checks.is_concrete(self.target_period) and np.any(np.asarray(self.target_period) < 1):
+            raise ValueError(f"argument 'target_period' must be >= 1 env step; got {np.asarray(self.target_period)}")
+        _checks.check_range("max_grad_norm", self.max_grad_norm, 0.0, np.inf, lo_open=True)
+        _checks.check_range("eps_start", self.eps_start, 0.0, 1.0)
+        _checks.check_range("eps_anneal_steps", self.eps_anneal_steps, 0.0, np.inf)
+        _checks.check_range("eval_eps", self.eval_eps, 0.0, 1.0)
+        if np.size(self.betas):
+            _checks.check_range("betas", self.betas, 0.0, 1.0)
+        for name in ("num_steps", "num_envs", "buffer_size", "batch_size", "train_every", "eval_every",
+                     "eval_envs", "eval_steps"):
+            _checks.check_positive_int(name, getattr(self, name))
+        _checks.check_positive_int("learning_starts", self.learning_starts, minimum=0)
+        unit = self.train_every * self.num_envs
+        if self.eval_every % unit:
+            raise ValueError(f"argument 'eval_every' ({self.eval_every}) must be a multiple of train_every × num_envs "
+                             f"({self.train_every} × {self.num_envs} = {unit} env steps per update)")
+        if self.num_steps % self.eval_every:
+            raise ValueError(f"argument 'eval_every' ({self.eval_every}) must divide 'num_steps' ({self.num_steps})")
+        held = min(max(self.learning_starts, unit), self.buffer_size)
+        if self.batch_size > held:
+            raise ValueError(f"argument 'batch_size' ({self.batch_size}) is larger than what the buffer holds at the "
+                             f"first update ({held} transitions: learning_starts={self.learning_starts}, "
+                             f"buffer_size={self.buffer_size}); raise learning_starts or lower batch_size")
+        if self.target_alpha not in ("final", "current"):
+            raise ValueError(f"argument 'target_alpha' must be 'final' or 'current'; got {self.target_alpha!r}")
+        if self.obs_dtype not in ("float32", "uint8"):
+            raise ValueError(f"argument 'obs_dtype' must be 'float32' or 'uint8'; got {self.obs_dtype!r}")
+        if self.loss not in ("huber", "mse"):
+            raise ValueError(f"argument 'loss' must be 'huber' or 'mse'; got {self.loss!r}")
+        q_network(self.network, A, self.hidden)
+
+
+def ddqn_config(env, alpha=0.01, criterion="standard", pi0=None, env_kwargs=None, **kw) -> DDQNConfig:
+    """A checked :class:`DDQNConfig` (``pi0`` default uniform).
+
+    ``env`` is a game of :data:`ecjax.envs.gym.NAMES` or any gymnax ``Environment`` instance
+    (its ``default_params`` are used).  MinAtar games get MinAtar's network and a ``uint8``
+    buffer; everything else an MLP (64, 64) and a ``float32`` buffer.
+    """
+    if isinstance(env, str):
+        gym.check_name(env)
+        e, params = gym.make(env, **(env_kwargs or {}))
+    elif hasattr(env, "step") and hasattr(env, "reset") and hasattr(env, "default_params"):
+        e, params, env = env, env.default_params, getattr(env, "name", type(env).__name__)
+    else:
+        raise ValueError(f"argument 'env' must be one of {list(gym.NAMES)} or a gymnax Environment; got {env!r}")
+    A = e.num_actions
+    pi0 = jnp.full((A,), 1.0 / A) if pi0 is None else jnp.asarray(pi0, jnp.float32)
+    if env not in gym.MINATAR:
+        kw.setdefault("network", "mlp")
+        kw.setdefault("hidden", (64, 64))
+    kw.setdefault("obs_dtype", "uint8" if gym.binary_observations(env) else "float32")
+    cfg = DDQNConfig(env_params=params, pi0=pi0, env=e, env_name=env, **kw)
+    cfg = cfg.replace(
+        alpha=jnp.asarray(alpha, jnp.float32), criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32),
+        **{k: jnp.asarray(getattr(cfg, k), jnp.float32)
+           for k in ("lr", "gamma", "max_grad_norm", "eps_start", "eps_anneal_steps", "eval_eps", "betas")},
+        target_period=jnp.asarray(cfg.target_period, jnp.int32),
+    )
+    cfg.check()
+    return cfg
+
+
+@struct.dataclass
+class TrainState:
+    params: Any
+    target_params: Any
+    opt_state: Any
+    buffer: replay.Replay
+    env_state: Any            # [E] gymnax states
+    obs: jax.Array            # [E, *obs]
+    ep_return: jax.Array      # [E] undiscounted score of the episode in progress
+
+
+def epsilon(cfg: DDQNConfig, t) -> jax.Array:
+    """ε after ``t`` env steps: linear from ``eps_start`` to α over ``eps_anneal_steps``, then α."""
+    frac = jnp.clip(jnp.asarray(t, jnp.float32) / jnp.maximum(cfg.eps_anneal_steps, 1.0), 0.0, 1.0)
+    return jnp.where(cfg.eps_anneal_steps > 0, cfg.eps_start + frac * (cfg.alpha - cfg.eps_start), cfg.alpha)
+
+
+def explore(cfg: DDQNConfig, key, q, eps):
+    """The two-stage exploration: ``a_chosen = argmax q``, then ε-greedy towards π0. ``q [..., A]``."""
+    k_x, k_pi0 = jax.random.split(key)
+    # a_chosen <- argmax_a q(s_t, a | θ)
+    a_chosen = jnp.argmax(q, axis=-1)
+    # X_t ~ Bernoulli(1 - α);  a_env = a_chosen if X_t = 1, else a ~ π0
+    X = jax.random.uniform(k_x, a_chosen.shape) < 1.0 - eps
+    a_pi0 = jax.random.categorical(k_pi0, jnp.log(cfg.pi0), shape=a_chosen.shape)
+    return a_chosen, jnp.where(X, a_chosen, a_pi0)
+
+
+def _env_step(cfg: DDQNConfig, key, env_state, action):
+    keys = jax.random.split(key, action.shape[0])
+    obs, env_state, r, terminated, truncated, info = jax.vmap(cfg.env.step, (0, 0, 0, None))(
+        keys, env_state, action, cfg.env_params)
+    # s' of the transition is the observation that ended the step, not the reset one gymnax returns.
+    return obs, env_state, r, terminated, truncated, info["final_observation"]
+
+
+def act(cfg: DDQNConfig, net, ts: TrainState, key, t):
+    """One acting step of all ``num_envs`` envs; stores the transitions. Returns ``(ts, episode stats)``."""
+    k_explore, k_env = jax.random.split(key)
+    eps = epsilon(cfg, t)
+    a_chosen, a_env = explore(cfg, k_explore, net.apply(ts.params, ts.obs), eps)
+    # r_t, s_{t+1} <- ACT(a_env)
+    obs, env_state, r, terminated, truncated, s_next = _env_step(cfg, k_env, ts.env_state, a_env)
+    # Store (s_t, a, r_t, s_{t+1}): a = a_env (DDQN, Expected) or a_chosen (Surrogate)
+    transition = {
+        "obs": ts.obs, "action": crit.stored_action(cfg.criterion, a_chosen, a_env), "reward": r,
+        "next_obs": s_next, "terminated": terminated, "eps": jnp.broadcast_to(eps, r.shape),
+    }
+    buffer = replay.add(ts.buffer, transition)
+    done = terminated | truncated
+    score = ts.ep_return + r
+    stats = {
+        "return_sum": jnp.sum(jnp.where(done, score, 0.0)), "episodes": jnp.sum(done),
+        "terminated": jnp.sum(terminated), "truncated": jnp.sum(truncated & ~terminated),
+    }
+    ts = ts.replace(buffer=buffer, env_state=env_state, obs=obs, ep_return=jnp.where(done, 0.0, score))
+    return ts, stats
+
+
+def td_targets(cfg: DDQNConfig, net, params, target_params, batch) -> jax.Array:
+    """``y_i = r_i + γ(1 - terminated_i) v_i``, ``v_i`` the criterion's next-state value. ``[batch]``."""
+    q_next_online = net.apply(params, batch["next_obs"])          # q(s'_i, · | θ)
+    q_next_target = net.apply(target_params, batch["next_obs"])   # q(s'_i, · | θ⁻)
+    # a_i <- argmax_a q(s'_i, a | θ)
+    a_next = jnp.argmax(q_next_online, axis=-1)
+    # double Q: q(s'_i, a_i | θ⁻)
+    v_greedy = jnp.take_along_axis(q_next_target, a_next[:, None], axis=-1)[:, 0]
+    # v^{π0}(s'_i | θ⁻) = Σ_a π0(a) q(s'_i, a | θ⁻)
+    v_explore = crit.policy_average(cfg.pi0, q_next_target)
+    alpha = cfg.alpha if cfg.target_alpha == "final" else batch["eps"]
+    # v_i <- (1-α) q(s'_i, a_i | θ⁻) + α v^{π0}(s'_i | θ⁻)   (Expected);   q(s'_i, a_i | θ⁻)   (DDQN, Surrogate)
+    v = crit.bootstrap(cfg.criterion, v_greedy, v_explore, alpha)
+    # y_i <- r_i + γ v_i ; termination stops the bootstrap, a time limit does not
+    return jax.lax.stop_gradient(crit.td_target(batch["reward"], cfg.gamma, batch["terminated"].astype(v.dtype), v))
+
+
+def loss_fn(cfg: DDQNConfig, net, params, target_params, batch):
+    """``L = mean_i ℓ(y_i - q(s_i, a_i | θ))``, ℓ Huber (δ = 1) or squared."""
+    y = td_targets(cfg, net, params, target_params, batch)
+    q = net.apply(params, batch["obs"])
+    q_sa = jnp.take_along_axis(q, batch["action"][:, None].astype(jnp.int32), axis=-1)[:, 0]
+    err = q_sa - y
+    loss = optax.huber_loss(err, delta=1.0) if cfg.loss == "huber" else 0.5 * err**2
+    return jnp.mean(loss), jnp.mean(q_sa)
+
+
+def optimizer(cfg: DDQNConfig) -> optax.GradientTransformation:
+    # Built inside train, so lr and max_grad_norm may be traced (swept) leaves.
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
+
+
+def update(cfg: DDQNConfig, net, ts: TrainState, key, t):
+    """Samples a batch, takes one gradient step, and syncs θ⁻ ← θ when ``t`` crosses a target period."""
+    batch = replay.sample(ts.buffer, key, cfg.batch_size)
+    (loss, q_mean), grads = jax.value_and_grad(lambda p: loss_fn(cfg, net, p, ts.target_params, batch),
+                                               has_aux=True)(ts.params)
+    updates, opt_state = optimizer(cfg).update(grads, ts.opt_state, ts.params)
+    params = optax.apply_updates(ts.params, updates)
+    unit = cfg.train_every * cfg.num_envs
+    sync = (t // cfg.target_period) != ((t - unit) // cfg.target_period)
+    target = jax.tree.map(lambda p, q: jnp.where(sync, p, q), params, ts.target_params)
+    return ts.replace(params=params, target_params=target, opt_state=opt_state), (loss, q_mean)
+
+
+def evaluate(cfg: DDQNConfig, net, params, key) -> dict[str, jax.Array]:
+    """Test scores: ``eval_envs`` fresh episodes per ε in ``[eval_eps, *betas]``, ``eval_steps`` steps.
+
+    Returns ``mean [1+B]`` (mean score of the episodes finished; NaN if none) and ``episodes [1+B]``.
+    """
+    eps_levels = jnp.concatenate([jnp.reshape(cfg.eval_eps, (1,)), jnp.reshape(cfg.betas, (-1,))])
+    L, E = eps_levels.shape[0], cfg.eval_envs
+    k_reset, k_run = jax.random.split(key)
+    obs, env_state = jax.vmap(cfg.env.reset, (0, None))(jax.random.split(k_reset, L * E), cfg.env_params)
+
+    def step(carry, k):
+        obs, env_state, score, total, count = carry
+        k_explore, k_env = jax.random.split(k)
+        eps = jnp.repeat(eps_levels, E)
+        _, a = explore(cfg, k_explore, net.apply(params, obs), eps)
+        obs, env_state, r, terminated, truncated, _ = _env_step(cfg, k_env, env_state, a)
+        done = terminated | truncated
+        score = score + r
+        total, count = total + jnp.where(done, score, 0.0), count + done
+        return (obs, env_state, jnp.where(done, 0.0, score), total, count), None
+
+    zeros = jnp.zeros(L * E, jnp.float32)
+    carry = (obs, env_state, zeros, zeros, jnp.zeros(L * E, jnp.int32))
+    (_, _, _, total, count), _ = jax.lax.scan(step, carry, jax.random.split(k_run, cfg.eval_steps))
+    total, count = total.reshape(L, E).sum(-1), count.reshape(L, E).sum(-1)
+    return {"mean": jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan), "episodes": count}
+
+
+def init(cfg: DDQNConfig, net, key) -> TrainState:
+    k_net, k_env = jax.random.split(key)
+    obs, env_state = jax.vmap(cfg.env.reset, (0, None))(jax.random.split(k_env, cfg.num_envs), cfg.env_params)
+    params = net.init(k_net, obs)
+    obs_store = obs[0].astype(jnp.uint8 if cfg.obs_dtype == "uint8" else jnp.float32)
+    example = {"obs": obs_store, "action": jnp.zeros((), jnp.int32), "reward": jnp.zeros((), jnp.float32),
+               "next_obs": obs_store, "terminated": jnp.zeros((), bool), "eps": jnp.zeros((), jnp.float32)}
+    return TrainState(params=params, target_params=params, opt_state=optimizer(cfg).init(params),
+                      buffer=replay.init(example, cfg.buffer_size), env_state=env_state, obs=obs,
+                      ep_return=jnp.zeros(cfg.num_envs, jnp.float32))
+
+
+def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
+    """Trains one agent for ``num_steps`` env steps; curves come back per evaluation block ``[T/N]``.
+
+    Returns ``(final TrainState, curves)``; :func:`train` returns the curves only.
+
+    Returns ``train_return`` (mean score of the training episodes finished in the block, played
+    with α-greedy exploration; NaN if none), ``test_return`` (ε = ``eval_eps``), ``test_return_beta
+    [T/N, B]`` (ε = each β), ``td_loss`` and ``q_mean`` (means over the block's updates; NaN before
+    learning starts), ``episodes_terminated`` and ``episodes_truncated`` (training episodes ended by
+    the game and by the time limit), ``test_episodes [T/N, 1+B]``, and ``steps [T/N]``.
+    """
+    net = q_network(cfg.network, cfg.num_actions, cfg.hidden)
+    k_init, k_run, k_eval = jax.random.split(key, 3)
+    ts = init(cfg, net, k_init)
+    unit = cfg.train_every * cfg.num_envs                 # env steps per gradient step
+    units_per_block = cfg.eval_every // unit
+    n_blocks = cfg.num_steps // cfg.eval_every
+
+    def unit_step(ts, u):
+        # u is the unit's index, an unbatched scan input: the warm-up test below stays a real
+        # branch under the sweep's vmap (a batched predicate would run both sides).
+        k_act, k_update = jax.random.split(jax.random.fold_in(k_run, u))
+        t0 = u * unit
+
+        def act_i(ts, i):
+            return act(cfg, net, ts, jax.random.fold_in(k_act, i), t0 + i * cfg.num_envs)
+
+        ts, stats = jax.lax.scan(act_i, ts, jnp.arange(cfg.train_every))
+        stats = jax.tree.map(jnp.sum, stats)
+        t = t0 + unit
+        nan = jnp.full((), jnp.nan, jnp.float32)
+        ts, (loss, q_mean) = jax.lax.cond(
+            t >= cfg.learning_starts,
+            lambda ts: update(cfg, net, ts, k_update, t),
+            lambda ts: (ts, (nan, nan)),
+            ts)
+        return ts, {**stats, "loss": loss, "q_mean": q_mean}
+
+    def block(ts, b):
+        ts, s = jax.lax.scan(unit_step, ts, b * units_per_block + jnp.arange(units_per_block))
+        ev = evaluate(cfg, net, ts.params, jax.random.fold_in(k_eval, b))
+        n_up = jnp.sum(~jnp.isnan(s["loss"]))
+        mean_up = lambda x: jnp.where(n_up > 0, jnp.nansum(x) / jnp.maximum(n_up, 1), jnp.nan)
+        n_ep = jnp.sum(s["episodes"])
+        out = {
+            "train_return": jnp.where(n_ep > 0, jnp.sum(s["return_sum"]) / jnp.maximum(n_ep, 1), jnp.nan),
+            "test_return": ev["mean"][0],
+            "test_return_beta": ev["mean"][1:],
+            "test_episodes": ev["episodes"],
+            "td_loss": mean_up(s["loss"]),
+            "q_mean": mean_up(s["q_mean"]),
+            "episodes_terminated": jnp.sum(s["terminated"]),
+            "episodes_truncated": jnp.sum(s["truncated"]),
+            "steps": (b + 1) * cfg.eval_every,
+        }
+        return ts, out
+
+    return jax.lax.scan(block, ts, jnp.arange(n_blocks))
+
+
+def train(cfg: DDQNConfig, key: jax.Array) -> dict[str, jax.Array]:
+    return train_state(cfg, key)[1]
+
+
+train.__doc__ = "The curves of :func:`train_state` (the jittable ``train(config, key)`` the sweep runs).\n\n" + (
+    train_state.__doc__ or "")
+
+
+def q_values(cfg: DDQNConfig, params, obs) -> jax.Array:
+    """``q(obs, · | params)``, ``[..., A]``: e.g. the greedy actions of a trained agent."""
+    return q_network(cfg.network, cfg.num_actions, cfg.hidden).apply(params, obs)

@@ -1,0 +1,60 @@
+"""Q-networks: MinAtar's standard network, and an MLP for classic control and one-hot MDPs."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+
+def patches3x3(x):
+    """``[..., H, W, C] -> [..., H-2, W-2, 9C]``: every 3×3 window, flattened (a VALID, stride-1 im2col)."""
+    H, W = x.shape[-3], x.shape[-2]
+    cols = [x[..., i:H - 2 + i, j:W - 2 + j, :] for i in range(3) for j in range(3)]
+    return jnp.concatenate(cols, axis=-1)
+
+
+class MinAtarQNetwork(nn.Module):
+    """MinAtar's network (Young & Tian 2019): one 3×3 convolution with 16 channels (no padding), 128 units.
+
+    ``obs [..., 10, 10, C] -> q [..., A]``.  The convolution is written as 3×3 patches times
+    a dense kernel ``[9C, 16]``: the same function and parameter count, but when agents are
+    vmapped (each with its own kernel) it stays a batched matmul, where a vmapped ``Conv``
+    becomes a grouped convolution that XLA's CPU backend runs far slower.
+    """
+
+    num_actions: int
+    channels: int = 16
+    hidden: int = 128
+
+    @nn.compact
+    def __call__(self, obs):
+        x = patches3x3(obs.astype(jnp.float32))
+        x = nn.relu(nn.Dense(self.channels, name="conv3x3")(x))
+        x = x.reshape(*x.shape[:-3], -1)
+        x = nn.relu(nn.Dense(self.hidden)(x))
+        return nn.Dense(self.num_actions)(x)
+
+
+class MLPQNetwork(nn.Module):
+    """``obs [..., D] -> q [..., A]`` through ReLU layers of the given widths."""
+
+    num_actions: int
+    hidden: Sequence[int] = (64, 64)
+
+    @nn.compact
+    def __call__(self, obs):
+        x = obs.astype(jnp.float32).reshape(*obs.shape[:-1], -1)
+        for h in self.hidden:
+            x = nn.relu(nn.Dense(h)(x))
+        return nn.Dense(self.num_actions)(x)
+
+
+def q_network(kind: str, num_actions: int, hidden: Sequence[int]) -> nn.Module:
+    """``"minatar"`` (``hidden`` = its one dense width) or ``"mlp"`` (``hidden`` = the widths)."""
+    if kind == "minatar":
+        return MinAtarQNetwork(num_actions, hidden=int(hidden[0]) if hidden else 128)
+    if kind == "mlp":
+        return MLPQNetwork(num_actions, hidden=tuple(int(h) for h in hidden))
+    raise ValueError(f"argument 'network' must be 'minatar' or 'mlp'; got {kind!r}")
