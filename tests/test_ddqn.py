@@ -9,7 +9,7 @@ import pytest
 
 from ecjax import criterion as crit
 from ecjax.deep import ddqn, replay
-from ecjax.deep.networks import MinAtarQNetwork, patches3x3, q_network
+from ecjax.deep.networks import MinAtarQNetwork, patches3x3
 from ecjax.dp import alpha as al
 from ecjax.dp import operators as bm
 from ecjax.envs.cliff import t_cliff_walking
@@ -39,7 +39,7 @@ def fixed_batch(cfg, key, n=16):
 def test_each_target_equals_a_hand_computation_on_a_fixed_batch():
     pi0 = np.array([0.8, 0.2])  # a non-uniform π0, so "mean over actions" would be wrong
     cfg = small(alpha=0.3, pi0=pi0, gamma=0.9)
-    net = q_network(cfg.network, cfg.num_actions, cfg.hidden)
+    net = ddqn.network(cfg)
     params = net.init(jax.random.key(0), jnp.zeros((1, 4)))
     target = net.init(jax.random.key(1), jnp.zeros((1, 4)))
     batch = fixed_batch(cfg, jax.random.key(2))
@@ -78,7 +78,7 @@ def test_surrogate_buffer_holds_a_chosen_while_the_env_executed_a_env():
     for c in (crit.STANDARD, crit.SURROGATE):
         cfg = ddqn.ddqn_config("T-Cliff-Walking", alpha=1.0, criterion=c, num_envs=64, learning_starts=64 * 4,
                                eval_every=64 * 4, num_steps=64 * 4, buffer_size=1_000)
-        net = q_network(cfg.network, cfg.num_actions, cfg.hidden)
+        net = ddqn.network(cfg)
         ts = ddqn.init(cfg, net, jax.random.key(0))
         for i in range(4):
             ts, _ = ddqn.act(cfg, net, ts, jax.random.key(10 + i), 0)
@@ -199,6 +199,12 @@ def test_patch_network_is_minatars_convolution():
     got = patches3x3(obs) @ k["kernel"] + k["bias"]
     np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-5, atol=1e-5)
     assert net.apply(params, obs).shape == (2, 3)
+    # an MLP on the same frames flattens the whole frame, whatever the batch axes
+    cfg = small("Breakout-MinAtar", network="mlp", hidden=(8,))
+    mlp = ddqn.network(cfg)
+    p = mlp.init(jax.random.key(2), obs)
+    assert mlp.apply(p, obs).shape == (2, 3)
+    assert mlp.apply(p, obs[None]).shape == (1, 2, 3)
 
 
 @pytest.mark.parametrize(

@@ -131,7 +131,7 @@ class DDQNConfig:
             raise ValueError(f"argument 'obs_dtype' must be 'float32' or 'uint8'; got {self.obs_dtype!r}")
         if self.loss not in ("huber", "mse"):
             raise ValueError(f"argument 'loss' must be 'huber' or 'mse'; got {self.loss!r}")
-        q_network(self.network, A, self.hidden)
+        network(self)
 
 
 def ddqn_config(env, alpha=0.01, criterion="standard", pi0=None, env_kwargs=None, **kw) -> DDQNConfig:
@@ -163,6 +163,12 @@ def ddqn_config(env, alpha=0.01, criterion="standard", pi0=None, env_kwargs=None
     )
     cfg.check()
     return cfg
+
+
+def network(cfg: DDQNConfig):
+    """The config's Q-network (flax module)."""
+    obs_ndim = len(cfg.env.observation_space(cfg.env_params).shape)
+    return q_network(cfg.network, cfg.num_actions, cfg.hidden, obs_ndim)
 
 
 @struct.dataclass
@@ -241,9 +247,13 @@ def td_targets(cfg: DDQNConfig, net, params, target_params, batch) -> jax.Array:
     return jax.lax.stop_gradient(crit.td_target(batch["reward"], cfg.gamma, batch["terminated"].astype(v.dtype), v))
 
 
-def loss_fn(cfg: DDQNConfig, net, params, target_params, batch):
-    """``L = mean_i ℓ(y_i - q(s_i, a_i | θ))``, ℓ Huber (δ = 1) or squared."""
-    y = td_targets(cfg, net, params, target_params, batch)
+def loss_fn(cfg: DDQNConfig, net, params, target_params, batch, y=None):
+    """``L = mean_i ℓ(y_i - q(s_i, a_i | θ))``, ℓ Huber (δ = 1) or squared; returns ``(L, mean q(s_i, a_i))``.
+
+    ``y`` (the targets, no gradient) is computed from ``params`` and ``target_params`` when not given.
+    """
+    if y is None:
+        y = td_targets(cfg, net, params, target_params, batch)
     q = net.apply(params, batch["obs"])
     q_sa = jnp.take_along_axis(q, batch["action"][:, None].astype(jnp.int32), axis=-1)[:, 0]
     err = q_sa - y
@@ -259,7 +269,9 @@ def optimizer(cfg: DDQNConfig) -> optax.GradientTransformation:
 def update(cfg: DDQNConfig, net, ts: TrainState, key, t):
     """Samples a batch, takes one gradient step, and syncs θ⁻ ← θ when ``t`` crosses a target period."""
     batch = replay.sample(ts.buffer, key, cfg.batch_size)
-    (loss, q_mean), grads = jax.value_and_grad(lambda p: loss_fn(cfg, net, p, ts.target_params, batch),
+    # The targets first, outside the gradient: nothing of them is differentiated or traced twice.
+    y = td_targets(cfg, net, ts.params, ts.target_params, batch)
+    (loss, q_mean), grads = jax.value_and_grad(lambda p: loss_fn(cfg, net, p, ts.target_params, batch, y),
                                                has_aux=True)(ts.params)
     updates, opt_state = optimizer(cfg).update(grads, ts.opt_state, ts.params)
     params = optax.apply_updates(ts.params, updates)
@@ -320,7 +332,7 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     learning starts), ``episodes_terminated`` and ``episodes_truncated`` (training episodes ended by
     the game and by the time limit), ``test_episodes [T/N, 1+B]``, and ``steps [T/N]``.
     """
-    net = q_network(cfg.network, cfg.num_actions, cfg.hidden)
+    net = network(cfg)
     k_init, k_run, k_eval = jax.random.split(key, 3)
     ts = init(cfg, net, k_init)
     unit = cfg.train_every * cfg.num_envs                 # env steps per gradient step
@@ -379,4 +391,4 @@ train.__doc__ = "The curves of :func:`train_state` (the jittable ``train(config,
 
 def q_values(cfg: DDQNConfig, params, obs) -> jax.Array:
     """``q(obs, · | params)``, ``[..., A]``: e.g. the greedy actions of a trained agent."""
-    return q_network(cfg.network, cfg.num_actions, cfg.hidden).apply(params, obs)
+    return network(cfg).apply(params, obs)

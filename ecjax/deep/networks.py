@@ -38,23 +38,26 @@ class MinAtarQNetwork(nn.Module):
 
 
 class MLPQNetwork(nn.Module):
-    """``obs [..., D] -> q [..., A]`` through ReLU layers of the given widths."""
+    """``obs [..., *obs_shape] -> q [..., A]``: the last ``obs_ndim`` axes flattened, then ReLU layers."""
 
     num_actions: int
     hidden: Sequence[int] = (64, 64)
+    obs_ndim: int = 1
 
     @nn.compact
     def __call__(self, obs):
-        x = obs.astype(jnp.float32).reshape(*obs.shape[:-1], -1)
+        x = obs.astype(jnp.float32)
+        x = x.reshape(*x.shape[: x.ndim - self.obs_ndim], -1)
         for h in self.hidden:
             x = nn.relu(nn.Dense(h)(x))
         return nn.Dense(self.num_actions)(x)
 
 
-def q_network(kind: str, num_actions: int, hidden: Sequence[int]) -> nn.Module:
-    """``"minatar"`` (``hidden`` = its one dense width) or ``"mlp"`` (``hidden`` = the widths)."""
+def q_network(kind: str, num_actions: int, hidden: Sequence[int], obs_ndim: int = 1) -> nn.Module:
+    """``"minatar"`` (``hidden`` = its one dense width) or ``"mlp"`` (``hidden`` = the widths; it flattens
+    the last ``obs_ndim`` axes, so a frame ``[10, 10, C]`` needs ``obs_ndim=3``)."""
     if kind == "minatar":
         return MinAtarQNetwork(num_actions, hidden=int(hidden[0]) if hidden else 128)
     if kind == "mlp":
-        return MLPQNetwork(num_actions, hidden=tuple(int(h) for h in hidden))
+        return MLPQNetwork(num_actions, hidden=tuple(int(h) for h in hidden), obs_ndim=obs_ndim)
     raise ValueError(f"argument 'network' must be 'minatar' or 'mlp'; got {kind!r}")
