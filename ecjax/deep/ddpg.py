@@ -1,0 +1,499 @@
+"""DDPG, Expected σ-DDPG and Surrogate σ-DDPG (the appendix boxes), in one jittable ``train``.
+
+Read top to bottom: the config, the networks, the noise, one acting step (the
+boxes' first lines), one update (the critic target, the critic loss, the actor
+gradient, the soft target update), the evaluation, and ``train``: one ``lax.scan``
+over evaluation blocks, each a scan over units of ``train_every`` acting steps
+followed by one gradient step.
+
+The three learners differ only where :mod:`ecjax.criterion` says, with α = 1
+(every action is perturbed):
+
+* the action stored: ``a_env = clip(μ(s) + n)`` (DDPG, Expected) or ``a_chosen = μ(s)``
+  (Surrogate);
+* the critic's next-state value: ``Q'(s', μ'(s'))``, or for Expected the mean of
+  ``Q'(s', clip(μ'(s') + n_j))`` over D1 noise draws;
+* the actor's objective, the same way: ``Q(s, μ(s))``, or for Expected the mean of
+  ``Q(s, clip(μ(s) + n_j))`` over D2 draws (a reparameterised gradient through the clip).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from ecjax import _checks
+from ecjax import criterion as crit
+from ecjax.deep import replay
+from ecjax.envs import control
+
+
+# --------------------------------------------------------------------------------------------- config
+@struct.dataclass
+class DDPGConfig:
+    """One σ-DDPG agent.
+
+    Leaves (vmappable sweep axes): ``sigma`` (the exploration noise std, per action dimension,
+    on the [-1, 1] action scale), ``criterion`` (0 DDPG, 1 Expected, 2 Surrogate), ``actor_lr``,
+    ``critic_lr``, ``critic_l2``, ``tau``, ``gamma``, ``ou_theta``, ``ou_dt`` and ``test_sigmas [B]``
+    (smaller noise levels the learned μ is also tested with).
+
+    Static: the env, ``noise`` (``"gaussian"`` or ``"ou"``), ``hidden`` and ``layer_norm``,
+    ``num_steps`` (env steps per agent, all its envs together), ``num_envs``, ``buffer_size``,
+    ``batch_size``, ``learning_starts``, ``train_every`` (acting steps per gradient step),
+    ``d1``/``d2`` (Expected's noise draws for the target and the actor), ``max_episode_steps``
+    (the time limit: a truncation, bootstrapped through), ``eval_every``, ``eval_envs`` and
+    ``eval_steps``, and ``reset_every`` (acting steps between refreshes of the reset states).
+    """
+
+    sigma: jax.Array = 0.2
+    criterion: jax.Array = 0
+    actor_lr: jax.Array = 1e-4
+    critic_lr: jax.Array = 1e-3
+    critic_l2: jax.Array = 1e-2
+    tau: jax.Array = 0.01
+    gamma: jax.Array = 0.99
+    ou_theta: jax.Array = 0.15
+    ou_dt: jax.Array = 0.01
+    test_sigmas: jax.Array = struct.field(default_factory=lambda: jnp.zeros(0))
+    env: Any = struct.field(pytree_node=False, default=None)
+    env_name: str = struct.field(pytree_node=False, default="")
+    noise: str = struct.field(pytree_node=False, default="gaussian")
+    hidden: tuple = struct.field(pytree_node=False, default=(64, 64))
+    layer_norm: bool = struct.field(pytree_node=False, default=True)
+    num_steps: int = struct.field(pytree_node=False, default=100_000)
+    num_envs: int = struct.field(pytree_node=False, default=1)
+    buffer_size: int = struct.field(pytree_node=False, default=100_000)
+    batch_size: int = struct.field(pytree_node=False, default=64)
+    learning_starts: int = struct.field(pytree_node=False, default=1_000)
+    train_every: int = struct.field(pytree_node=False, default=1)
+    d1: int = struct.field(pytree_node=False, default=10)
+    d2: int = struct.field(pytree_node=False, default=10)
+    max_episode_steps: int = struct.field(pytree_node=False, default=1_000)
+    eval_every: int = struct.field(pytree_node=False, default=10_000)
+    eval_envs: int = struct.field(pytree_node=False, default=4)
+    eval_steps: int = struct.field(pytree_node=False, default=1_000)
+    reset_every: int = struct.field(pytree_node=False, default=32)
+
+    @property
+    def obs_size(self) -> int:
+        return int(self.env.observation_size)
+
+    @property
+    def action_size(self) -> int:
+        return int(self.env.action_size)
+
+    def check(self) -> None:
+        """Refuses bad values before anything is compiled (see :mod:`ecjax._checks`)."""
+        if self.env is None:
+            raise ValueError("argument 'env' is missing; build the config with ddpg_config(env_name, ...)")
+        _checks.check_range("sigma", self.sigma, 0.0, np.inf)
+        if _checks.is_concrete(self.criterion):
+            crit.criterion_index(np.asarray(self.criterion).item())
+        for name in ("actor_lr", "critic_lr", "ou_dt"):
+            _checks.check_range(name, getattr(self, name), 0.0, np.inf, lo_open=True)
+        _checks.check_range("critic_l2", self.critic_l2, 0.0, np.inf)
+        _checks.check_range("tau", self.tau, 0.0, 1.0, lo_open=True)
+        _checks.check_range("gamma", self.gamma, 0.0, 1.0, hi_open=True)
+        _checks.check_range("ou_theta", self.ou_theta, 0.0, np.inf)
+        if np.size(self.test_sigmas):
+            _checks.check_range("test_sigmas", self.test_sigmas, 0.0, np.inf)
+        if self.noise not in ("gaussian", "ou"):
+            raise ValueError(f"argument 'noise' must be 'gaussian' or 'ou'; got {self.noise!r}")
+        for name in ("num_steps", "num_envs", "buffer_size", "batch_size", "train_every", "d1", "d2",
+                     "max_episode_steps", "eval_every", "eval_envs", "eval_steps", "reset_every"):
+            _checks.check_positive_int(name, getattr(self, name))
+        _checks.check_positive_int("learning_starts", self.learning_starts, minimum=0)
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise ValueError(f"argument 'hidden' must be a non-empty tuple of positive widths; got {self.hidden!r}")
+        unit = self.train_every * self.num_envs
+        if self.eval_every % unit:
+            raise ValueError(f"argument 'eval_every' ({self.eval_every}) must be a multiple of train_every × num_envs "
+                             f"({unit} env steps per update)")
+        if self.num_steps % self.eval_every:
+            raise ValueError(f"argument 'eval_every' ({self.eval_every}) must divide 'num_steps' ({self.num_steps})")
+        held = min(max(self.learning_starts, unit), self.buffer_size)
+        if self.batch_size > held:
+            raise ValueError(f"argument 'batch_size' ({self.batch_size}) is larger than what the buffer holds at the "
+                             f"first update ({held} transitions); raise learning_starts or lower batch_size")
+
+
+def ddpg_config(env, sigma=0.2, criterion="standard", backend=None, env_kwargs=None, **kw) -> DDPGConfig:
+    """A checked :class:`DDPGConfig`; ``env`` a name of :data:`ecjax.envs.control.NAMES` or a task object
+    with Brax's API (``reset``, ``step``, ``observation_size``, ``action_size``)."""
+    if isinstance(env, str):
+        task, name = control.make(env, backend=backend, **(env_kwargs or {})), env
+    elif all(hasattr(env, a) for a in ("reset", "step", "observation_size", "action_size")):
+        task, name = env, type(env).__name__
+    else:
+        raise ValueError(f"argument 'env' must be one of {list(control.NAMES)} or a task with Brax's API; got {env!r}")
+    cfg = DDPGConfig(env=task, env_name=name, **kw)
+    f32 = ("actor_lr", "critic_lr", "critic_l2", "tau", "gamma", "ou_theta", "ou_dt", "test_sigmas")
+    cfg = cfg.replace(sigma=jnp.asarray(sigma, jnp.float32),
+                      criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32),
+                      **{k: jnp.asarray(getattr(cfg, k), jnp.float32) for k in f32})
+    cfg.check()
+    return cfg
+
+
+# ------------------------------------------------------------------------------------------- networks
+def _shift(init):
+    # Output layers start near zero, U(±3e-3) (uniform on [0, 6e-3) shifted), as in DDPG.
+    return lambda key, shape, dtype=jnp.float32: init(key, shape, dtype) - 3e-3
+
+
+class Actor(nn.Module):
+    """``obs [..., O] -> μ [..., d]`` in [-1, 1]: hidden ReLU layers (layer norm before the ReLU), tanh output."""
+
+    action_size: int
+    hidden: Sequence[int] = (64, 64)
+    layer_norm: bool = True
+
+    @nn.compact
+    def __call__(self, obs):
+        x = obs
+        for h in self.hidden:
+            x = nn.Dense(h)(x)
+            x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)
+        out = nn.Dense(self.action_size, kernel_init=_shift(nn.initializers.uniform(6e-3)),
+                       bias_init=_shift(nn.initializers.uniform(6e-3)), name="out")(x)
+        return jnp.tanh(out)
+
+
+class Critic(nn.Module):
+    """``(obs [..., O], a [..., d]) -> Q [...]``: obs through the first layer, the action joins at the second."""
+
+    hidden: Sequence[int] = (64, 64)
+    layer_norm: bool = True
+
+    @nn.compact
+    def __call__(self, obs, action):
+        # Leading axes broadcast: obs [B, O] with actions [D, B, d] (D noise draws) gives Q [D, B],
+        # and the obs layer runs once for all the draws.
+        join = lambda x: jnp.concatenate(
+            [jnp.broadcast_to(x, jnp.broadcast_shapes(x.shape[:-1], action.shape[:-1]) + x.shape[-1:]),
+             jnp.broadcast_to(action, jnp.broadcast_shapes(x.shape[:-1], action.shape[:-1]) + action.shape[-1:])],
+            axis=-1)
+        x = obs
+        for i, h in enumerate(self.hidden):
+            if i == 1:
+                x = join(x)
+            x = nn.Dense(h)(x)
+            x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)
+        if len(self.hidden) == 1:
+            x = join(x)
+        out = nn.Dense(1, kernel_init=_shift(nn.initializers.uniform(6e-3)),
+                       bias_init=_shift(nn.initializers.uniform(6e-3)), name="out")(x)
+        return out[..., 0]
+
+
+def networks(cfg: DDPGConfig) -> tuple[Actor, Critic]:
+    return Actor(cfg.action_size, tuple(cfg.hidden), cfg.layer_norm), Critic(tuple(cfg.hidden), cfg.layer_norm)
+
+
+def l2_penalty(critic_params) -> jax.Array:
+    """Σ‖W‖² over the critic's kernels, the output layer's excepted (DDPG's critic weight decay)."""
+    flat = jax.tree_util.tree_flatten_with_path(critic_params)[0]
+    return sum(jnp.sum(w**2) for path, w in flat
+               if "kernel" in jax.tree_util.keystr(path) and "out" not in jax.tree_util.keystr(path))
+
+
+# --------------------------------------------------------------------------------- observation scaling
+@struct.dataclass
+class RunningStats:
+    """Running mean and variance of the observations (Chan et al.'s parallel update)."""
+
+    count: jax.Array
+    mean: jax.Array
+    m2: jax.Array
+
+
+def stats_init(size: int) -> RunningStats:
+    return RunningStats(count=jnp.full((), 1e-4, jnp.float32), mean=jnp.zeros(size, jnp.float32),
+                        m2=jnp.zeros(size, jnp.float32))
+
+
+def stats_update(st: RunningStats, x: jax.Array) -> RunningStats:
+    n = x.shape[0]
+    mean_b, var_b = jnp.mean(x, 0), jnp.var(x, 0)
+    tot = st.count + n
+    delta = mean_b - st.mean
+    return RunningStats(count=tot, mean=st.mean + delta * n / tot,
+                        m2=st.m2 + var_b * n + delta**2 * st.count * n / tot)
+
+
+def normalize(st: RunningStats, obs: jax.Array) -> jax.Array:
+    """``clip((obs - mean) / std, -5, 5)``, the running statistics of everything observed so far."""
+    std = jnp.sqrt(st.m2 / st.count + 1e-8)
+    return jnp.clip((obs - st.mean) / std, -5.0, 5.0)
+
+
+# ---------------------------------------------------------------------------------------------- noise
+def noise_step(cfg: DDPGConfig, key, n_prev):
+    """The next exploration noise ``n_t`` given ``n_{t-1}``: N(0, σ²) i.i.d., or Ornstein-Uhlenbeck
+    ``n_t = n_{t-1} - θ n_{t-1} dt + σ √dt ε``.  Shapes follow ``n_prev``; any leading draw axes broadcast."""
+    eps = jax.random.normal(key, n_prev.shape, n_prev.dtype)
+    if cfg.noise == "gaussian":
+        return cfg.sigma * eps
+    return n_prev - cfg.ou_theta * n_prev * cfg.ou_dt + cfg.sigma * jnp.sqrt(cfg.ou_dt) * eps
+
+
+def perturb(a: jax.Array, n: jax.Array) -> jax.Array:
+    """``clip(a + n, -1, 1)``: the executed action (the gradient flows through the clip)."""
+    return jnp.clip(a + n, -1.0, 1.0)
+
+
+# ---------------------------------------------------------------------------------------------- state
+@struct.dataclass
+class TrainState:
+    actor: Any
+    critic: Any
+    actor_target: Any
+    critic_target: Any
+    actor_opt: Any
+    critic_opt: Any
+    obs_stats: RunningStats
+    buffer: replay.Replay
+    env_state: Any         # [E] task states
+    t_episode: jax.Array   # [E] steps into the episode
+    ep_return: jax.Array   # [E] undiscounted return of the episode in progress
+    noise: jax.Array       # [E, d] the last exploration noise (the OU process' state)
+    reset_pool: Any        # [E] fresh reset states, refreshed every reset_every acting steps
+
+
+def optimizers(cfg: DDPGConfig):
+    # Built inside train, so the learning rates may be traced (swept) leaves.
+    return optax.adam(cfg.actor_lr), optax.adam(cfg.critic_lr)
+
+
+def _reset(cfg: DDPGConfig, key, n=None):
+    st = control.strong(jax.vmap(cfg.env.reset)(jax.random.split(key, cfg.num_envs if n is None else n)))
+    return st.replace(obs=jnp.asarray(st.obs, jnp.float32), reward=jnp.asarray(st.reward, jnp.float32))
+
+
+def init(cfg: DDPGConfig, key) -> TrainState:
+    k_actor, k_critic, k_env, k_pool = jax.random.split(key, 4)
+    actor_net, critic_net = networks(cfg)
+    O, d = cfg.obs_size, cfg.action_size
+    actor = actor_net.init(k_actor, jnp.zeros((1, O)))
+    critic = critic_net.init(k_critic, jnp.zeros((1, O)), jnp.zeros((1, d)))
+    opt_a, opt_c = optimizers(cfg)
+    example = {"obs": jnp.zeros(O, jnp.float32), "action": jnp.zeros(d, jnp.float32),
+               "reward": jnp.zeros((), jnp.float32), "next_obs": jnp.zeros(O, jnp.float32),
+               "terminated": jnp.zeros((), bool), "noise": jnp.zeros(d, jnp.float32)}
+    E = cfg.num_envs
+    return TrainState(actor=actor, critic=critic, actor_target=actor, critic_target=critic,
+                      actor_opt=opt_a.init(actor), critic_opt=opt_c.init(critic), obs_stats=stats_init(O),
+                      buffer=replay.init(example, cfg.buffer_size), env_state=_reset(cfg, k_env),
+                      t_episode=jnp.zeros(E, jnp.int32), ep_return=jnp.zeros(E, jnp.float32),
+                      noise=jnp.zeros((E, d), jnp.float32), reset_pool=_reset(cfg, k_pool))
+
+
+def _where_env(done, new, old):
+    """Per env (leading axis): ``new`` where ``done``, else ``old``; for any pytree of [E, ...] leaves."""
+    return jax.tree.map(lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b), new, old)
+
+
+def _step_envs(cfg: DDPGConfig, env_state, t_episode, action):
+    """Steps every env; reports true terminations and time-limit truncations apart."""
+    nxt = jax.vmap(cfg.env.step)(env_state, action)
+    nxt = nxt.replace(obs=jnp.asarray(nxt.obs, jnp.float32), reward=jnp.asarray(nxt.reward, jnp.float32))
+    terminated = nxt.done > 0.5
+    t = t_episode + 1
+    truncated = (t >= cfg.max_episode_steps) & ~terminated
+    return control.strong(nxt), t, terminated, truncated
+
+
+# --------------------------------------------------------------------------------------------- acting
+def act(cfg: DDPGConfig, ts: TrainState, key):
+    """One acting step of all envs: a_chosen = μ(s), a_env = clip(a_chosen + n), store, step."""
+    actor_net, _ = networks(cfg)
+    obs = ts.env_state.obs.astype(jnp.float32)
+    obs_stats = stats_update(ts.obs_stats, obs)
+    # a_chosen <- μ(s_t | φ)
+    a_chosen = actor_net.apply(ts.actor, normalize(obs_stats, obs))
+    # a_env <- a_chosen + N_t (clipped to the action box)
+    n = noise_step(cfg, key, ts.noise)
+    a_env = perturb(a_chosen, n)
+    # r_t, s_{t+1} <- ACT(a_env)
+    nxt, t, terminated, truncated = _step_envs(cfg, ts.env_state, ts.t_episode, a_env)
+    # Store (s_t, a, r_t, s_{t+1}, N_t): a = a_env (DDPG, Expected) or a_chosen (Surrogate)
+    transition = {"obs": obs, "action": crit.stored_action(cfg.criterion, a_chosen, a_env), "reward": nxt.reward,
+                  "next_obs": nxt.obs, "terminated": terminated, "noise": n}
+    buffer = replay.add(ts.buffer, transition)
+    done = terminated | truncated
+    score = ts.ep_return + nxt.reward
+    stats = {"return_sum": jnp.sum(jnp.where(done, score, 0.0)), "episodes": jnp.sum(done),
+             "terminated": jnp.sum(terminated), "truncated": jnp.sum(truncated)}
+    # Finished episodes restart from the pool of fresh reset states (and a fresh noise process).
+    ts = ts.replace(obs_stats=obs_stats, buffer=buffer, env_state=_where_env(done, ts.reset_pool, nxt),
+                    t_episode=jnp.where(done, 0, t), ep_return=jnp.where(done, 0.0, score),
+                    noise=jnp.where(done[:, None], 0.0, n))
+    return ts, stats
+
+
+# --------------------------------------------------------------------------------------------- update
+def _noise_average(cfg: DDPGConfig, q_draws, q_at_mean):
+    """The mean over the draw axis of ``q_draws [D, B]``.  Without noise (σ = 0) every draw is the mean
+    action itself, and the average is taken to be ``q_at_mean`` exactly: summing D equal numbers and
+    dividing by D can be an ulp off, and the three learners then coincide bit for bit."""
+    return jnp.where(cfg.sigma > 0, jnp.mean(q_draws, axis=0), q_at_mean)
+
+
+def critic_targets(cfg: DDPGConfig, ts: TrainState, batch, key) -> jax.Array:
+    """``y_i = r_i + γ(1 - terminated_i) v_i`` with the criterion's next-state value ``v_i``. ``[batch]``."""
+    actor_net, critic_net = networks(cfg)
+    s2 = normalize(ts.obs_stats, batch["next_obs"])
+    mu2 = actor_net.apply(ts.actor_target, s2)                              # μ'(s'_i)
+    v_greedy = critic_net.apply(ts.critic_target, s2, mu2)                  # Q'(s'_i, μ'(s'_i))
+    # Expected: D1 noise terms n_j given N_i, and the mean of Q'(s'_i, clip(μ'(s'_i) + n_j))
+    n = noise_step(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d1, *batch["noise"].shape)))
+    v_explore = _noise_average(cfg, critic_net.apply(ts.critic_target, s2, perturb(mu2, n)), v_greedy)
+    v = crit.bootstrap(cfg.criterion, v_greedy, v_explore, 1.0)
+    return jax.lax.stop_gradient(crit.td_target(batch["reward"], cfg.gamma, batch["terminated"].astype(v.dtype), v))
+
+
+def critic_loss(cfg: DDPGConfig, critic, obs_stats, batch, y):
+    """``L = mean_i (y_i - Q(s_i, a_i | θ))² + critic_l2 · Σ‖W‖²``; returns ``(L, mean Q)``."""
+    _, critic_net = networks(cfg)
+    q = critic_net.apply(critic, normalize(obs_stats, batch["obs"]), batch["action"])
+    return jnp.mean((y - q) ** 2) + cfg.critic_l2 * l2_penalty(critic), jnp.mean(q)
+
+
+def actor_objective(cfg: DDPGConfig, actor, critic, obs_stats, batch, key):
+    """The actor ascends ``mean_i Q(s_i, μ(s_i))`` (DDPG, Surrogate) or ``mean_i mean_j Q(s_i, clip(μ(s_i)+n_j))``
+    (Expected, D2 draws given N_i): the reparameterised gradient ∇_a Q at the perturbed actions times ∇_φ μ."""
+    actor_net, critic_net = networks(cfg)
+    s = normalize(obs_stats, batch["obs"])
+    mu = actor_net.apply(actor, s)
+    q_greedy = critic_net.apply(critic, s, mu)
+    n = noise_step(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d2, *batch["noise"].shape)))
+    q_explore = _noise_average(cfg, critic_net.apply(critic, s, perturb(mu, n)), q_greedy)
+    return jnp.mean(crit.bootstrap(cfg.criterion, q_greedy, q_explore, 1.0))
+
+
+def update(cfg: DDPGConfig, ts: TrainState, key):
+    k_sample, k_target, k_actor = jax.random.split(key, 3)
+    batch = replay.sample(ts.buffer, k_sample, cfg.batch_size)
+    opt_a, opt_c = optimizers(cfg)
+    y = critic_targets(cfg, ts, batch, k_target)
+    (c_loss, q_mean), g_c = jax.value_and_grad(lambda c: critic_loss(cfg, c, ts.obs_stats, batch, y),
+                                               has_aux=True)(ts.critic)
+    upd, critic_opt = opt_c.update(g_c, ts.critic_opt, ts.critic)
+    critic = optax.apply_updates(ts.critic, upd)
+    # The actor follows the critic just updated (as DDPG's reference code does).
+    obj, g_a = jax.value_and_grad(lambda a: -actor_objective(cfg, a, critic, ts.obs_stats, batch, k_actor))(ts.actor)
+    upd, actor_opt = opt_a.update(g_a, ts.actor_opt, ts.actor)
+    actor = optax.apply_updates(ts.actor, upd)
+    # Target networks: θ⁻ <- τ θ + (1 - τ) θ⁻ at every update
+    soft = lambda new, old: jax.tree.map(lambda p, q: cfg.tau * p + (1.0 - cfg.tau) * q, new, old)
+    ts = ts.replace(actor=actor, critic=critic, actor_opt=actor_opt, critic_opt=critic_opt,
+                    actor_target=soft(actor, ts.actor_target), critic_target=soft(critic, ts.critic_target))
+    return ts, {"critic_loss": c_loss, "actor_loss": obj, "q_mean": q_mean}
+
+
+# ------------------------------------------------------------------------------------------ evaluation
+def evaluate(cfg: DDPGConfig, ts: TrainState, key) -> dict[str, jax.Array]:
+    """Test returns of μ on fresh episodes: noise-free (the paper's "Test") and with N(0, σ'²) for each σ'
+    in ``test_sigmas``.  ``eval_envs`` envs per level run ``eval_steps`` steps; finished episodes are averaged.
+
+    Returns ``mean [1+B]`` (NaN if no episode finished) and ``episodes [1+B]``.
+    """
+    actor_net, _ = networks(cfg)
+    levels = jnp.concatenate([jnp.zeros(1, jnp.float32), jnp.reshape(cfg.test_sigmas, (-1,))])
+    L, E = levels.shape[0], cfg.eval_envs
+    k_reset, k_run = jax.random.split(key)
+    state = _reset(cfg, k_reset, L * E)
+    sig = jnp.repeat(levels, E)[:, None]
+
+    def step(carry, k):
+        state, t, score, total, count = carry
+        k_noise, k_reset = jax.random.split(k)
+        mu = actor_net.apply(ts.actor, normalize(ts.obs_stats, state.obs))
+        a = perturb(mu, sig * jax.random.normal(k_noise, mu.shape, mu.dtype))
+        nxt, t, terminated, truncated = jax.vmap(_eval_step, (None, 0, 0, 0))(cfg, state, t, a)
+        done = terminated | truncated
+        score = score + nxt.reward
+        total, count = total + jnp.where(done, score, 0.0), count + done
+        fresh = _reset(cfg, k_reset, L * E)
+        return (_where_env(done, fresh, nxt), jnp.where(done, 0, t), jnp.where(done, 0.0, score), total, count), None
+
+    z = jnp.zeros(L * E, jnp.float32)
+    carry = (state, jnp.zeros(L * E, jnp.int32), z, z, jnp.zeros(L * E, jnp.int32))
+    (_, _, _, total, count), _ = jax.lax.scan(step, carry, jax.random.split(k_run, cfg.eval_steps))
+    total, count = total.reshape(L, E).sum(-1), count.reshape(L, E).sum(-1)
+    return {"mean": jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan), "episodes": count}
+
+
+def _eval_step(cfg, state, t, a):
+    nxt = control.strong(cfg.env.step(state, a))
+    nxt = nxt.replace(obs=jnp.asarray(nxt.obs, jnp.float32), reward=jnp.asarray(nxt.reward, jnp.float32))
+    terminated = nxt.done > 0.5
+    t = t + 1
+    return nxt, t, terminated, (t >= cfg.max_episode_steps) & ~terminated
+
+
+# ----------------------------------------------------------------------------------------------- train
+def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
+    """Trains one agent for ``num_steps`` env steps; returns ``(final TrainState, curves)``.
+
+    Curves, one entry per evaluation block ``[T/N]``: ``train_return`` (mean return of the noisy training
+    episodes finished in the block; NaN if none), ``test_return`` (μ without noise), ``test_return_sigma
+    [T/N, B]`` (μ with each σ' of ``test_sigmas``), ``critic_loss``, ``actor_loss`` (−objective) and
+    ``q_mean`` (means over the block's updates; NaN before learning starts), ``episodes_terminated`` and
+    ``episodes_truncated``, ``test_episodes [T/N, 1+B]``, ``steps``.  :func:`train` returns the curves only.
+    """
+    k_init, k_run, k_eval = jax.random.split(key, 3)
+    ts = init(cfg, k_init)
+    unit = cfg.train_every * cfg.num_envs
+    units_per_block = cfg.eval_every // unit
+    n_blocks = cfg.num_steps // cfg.eval_every
+    pool_every = max(1, cfg.reset_every // cfg.train_every)
+
+    def unit_step(ts, u):
+        # u is an unbatched scan input: the warm-up branch below stays a real branch under vmap.
+        k_act, k_update, k_pool = jax.random.split(jax.random.fold_in(k_run, u), 3)
+        # Fresh reset states every reset_every acting steps, not every step: a Brax reset costs a step.
+        ts = jax.lax.cond(u % pool_every == 0, lambda ts: ts.replace(reset_pool=_reset(cfg, k_pool)),
+                          lambda ts: ts, ts)
+        ts, stats = jax.lax.scan(lambda ts, i: act(cfg, ts, jax.random.fold_in(k_act, i)), ts,
+                                 jnp.arange(cfg.train_every))
+        stats = jax.tree.map(jnp.sum, stats)
+        nan = jnp.full((), jnp.nan, jnp.float32)
+        ts, losses = jax.lax.cond((u + 1) * unit >= cfg.learning_starts,
+                                  lambda ts: update(cfg, ts, k_update),
+                                  lambda ts: (ts, {"critic_loss": nan, "actor_loss": nan, "q_mean": nan}), ts)
+        return ts, {**stats, **losses}
+
+    def block(ts, b):
+        ts, s = jax.lax.scan(unit_step, ts, b * units_per_block + jnp.arange(units_per_block))
+        ev = evaluate(cfg, ts, jax.random.fold_in(k_eval, b))
+        n_up = jnp.sum(~jnp.isnan(s["critic_loss"]))
+        mean_up = lambda x: jnp.where(n_up > 0, jnp.nansum(x) / jnp.maximum(n_up, 1), jnp.nan)
+        n_ep = jnp.sum(s["episodes"])
+        return ts, {
+            "train_return": jnp.where(n_ep > 0, jnp.sum(s["return_sum"]) / jnp.maximum(n_ep, 1), jnp.nan),
+            "test_return": ev["mean"][0], "test_return_sigma": ev["mean"][1:], "test_episodes": ev["episodes"],
+            "critic_loss": mean_up(s["critic_loss"]), "actor_loss": mean_up(s["actor_loss"]),
+            "q_mean": mean_up(s["q_mean"]),
+            "episodes_terminated": jnp.sum(s["terminated"]), "episodes_truncated": jnp.sum(s["truncated"]),
+            "steps": (b + 1) * cfg.eval_every,
+        }
+
+    return jax.lax.scan(block, ts, jnp.arange(n_blocks))
+
+
+def train(cfg: DDPGConfig, key: jax.Array) -> dict[str, jax.Array]:
+    """The curves of :func:`train_state`: the jittable ``train(config, key)`` the sweep runs."""
+    return train_state(cfg, key)[1]
+
+
+def policy(cfg: DDPGConfig, ts: TrainState, obs: jax.Array) -> jax.Array:
+    """The learned mean action μ(obs) (observations normalised as in training), ``[..., d]``."""
+    return networks(cfg)[0].apply(ts.actor, normalize(ts.obs_stats, obs))

@@ -1,0 +1,106 @@
+"""Continuous-control tasks for σ-DDPG: Brax physics, and small tasks with known optima.
+
+Every task has Brax's explicit-state API: ``reset(key) -> State`` and
+``step(state, action) -> State``, ``State`` holding ``obs``, ``reward`` and
+``done`` (a true termination), actions in ``[-1, 1]^action_size``.  Time limits
+are not the task's business: the learner truncates episodes after
+``max_episode_steps`` and keeps bootstrapping through the cut (the paper's code
+treated the limit as a terminal state).
+
+Brax backends: ``spring`` is the default here, the fastest on a CPU (HalfCheetah
+with 64 envs: about 14,000 steps/s on ``spring``, 4,600 on ``positional``, 1,500 on
+``mjx``); ``backend="mjx"`` gives MuJoCo's own dynamics.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State
+
+BRAX = ("inverted_pendulum", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
+BACKENDS = ("spring", "positional", "generalized", "mjx")
+TOY = ("quadratic_bandit", "linear_quadratic")
+NAMES = BRAX + TOY
+DEFAULT_BACKEND = "spring"
+
+
+def strong(tree: Any) -> Any:
+    """The same pytree with every leaf strongly typed.
+
+    Brax's ``reset`` returns some weakly typed leaves that ``step`` returns strongly typed;
+    a ``scan`` carry (or a jitted function) fed both would not type-check (or would compile twice).
+    """
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype) if hasattr(x, "dtype") else x, tree)
+
+
+class QuadraticBandit:
+    """One state, episodes of one step: ``r(a) = -Σ_i (a_i - target_i)²``; the optimum is ``a = target``.
+
+    Under Gaussian noise σ the expected reward is ``-Σ (μ_i - target_i)² - dσ²`` (clipping aside),
+    so every criterion's optimal mean is the target too: a convergence check for all three learners.
+    """
+
+    def __init__(self, target=(0.3, -0.5)):
+        self.target = jnp.asarray(target, jnp.float32)
+        self.observation_size = 1
+        self.action_size = int(self.target.shape[0])
+
+    def reset(self, key) -> State:
+        return State(pipeline_state=None, obs=jnp.ones(1, jnp.float32), reward=jnp.zeros((), jnp.float32),
+                     done=jnp.zeros((), jnp.float32))
+
+    def step(self, state: State, action) -> State:
+        r = -jnp.sum((action - self.target) ** 2)
+        return state.replace(reward=r.astype(jnp.float32), done=jnp.ones((), jnp.float32))
+
+
+class LinearQuadratic:
+    """A 1-D linear-quadratic regulator: ``x' = x + a``, reward ``-(x² + c a²)``, no termination.
+
+    Episodes start at ``x ~ U(-0.5, 0.5)`` and are only ever truncated, so with discount γ the task
+    is the infinite-horizon discounted LQR.  Additive Gaussian action noise adds a constant cost
+    and leaves the optimal linear feedback unchanged (certainty equivalence), so the σ-optimal mean
+    is known in closed form: ``μ*(x) = -K x`` (:meth:`optimal_gain`).
+    """
+
+    def __init__(self, c: float = 1.0):
+        self.c = float(c)
+        self.observation_size = 1
+        self.action_size = 1
+
+    def reset(self, key) -> State:
+        x = jax.random.uniform(key, (1,), jnp.float32, minval=-0.5, maxval=0.5)
+        return State(pipeline_state=None, obs=x, reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), jnp.float32))
+
+    def step(self, state: State, action) -> State:
+        x = state.obs
+        r = -(jnp.sum(x**2) + self.c * jnp.sum(action**2))
+        return state.replace(obs=(x + action).astype(jnp.float32), reward=r.astype(jnp.float32),
+                             done=jnp.zeros((), jnp.float32))
+
+    def optimal_gain(self, gamma: float, iterations: int = 10_000) -> float:
+        """K of the discounted Riccati equation ``P = 1 + c K² + γ P (1 - K)²``, ``K = γP / (c + γP)``."""
+        P = 1.0
+        for _ in range(iterations):
+            K = gamma * P / (self.c + gamma * P)
+            P = 1.0 + self.c * K**2 + gamma * P * (1.0 - K) ** 2
+        return gamma * P / (self.c + gamma * P)
+
+
+def make(name: str, backend: str | None = None, **kwargs):
+    """A task of :data:`NAMES`; Brax tasks take ``backend`` (default ``spring``) and Brax's own kwargs."""
+    if not isinstance(name, str) or name not in NAMES:
+        raise ValueError(f"argument 'env' must be one of {list(NAMES)}; got {name!r}")
+    if name in TOY:
+        if backend is not None:
+            raise ValueError(f"argument 'backend' applies to Brax tasks only; {name!r} has none")
+        return QuadraticBandit(**kwargs) if name == "quadratic_bandit" else LinearQuadratic(**kwargs)
+    backend = DEFAULT_BACKEND if backend is None else backend
+    if backend not in BACKENDS:
+        raise ValueError(f"argument 'backend' must be one of {list(BACKENDS)}; got {backend!r}")
+    from brax import envs  # imported here: the rest of ecjax does not need Brax
+
+    return envs.get_environment(name, backend=backend, **kwargs)

@@ -1,0 +1,190 @@
+"""σ-DDPG: targets by hand, what the buffer stores, σ = 0, convergence on tiny tasks, time limits, bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ecjax import criterion as crit
+from ecjax.deep import ddpg, replay
+from ecjax.envs import control
+from ecjax.sweeps import grid, sweep
+
+
+def bandit_cfg(**kw):
+    base = dict(num_steps=1_000, eval_every=500, learning_starts=100, buffer_size=1_000, eval_steps=2, eval_envs=2,
+                max_episode_steps=1, critic_l2=0.0, actor_lr=1e-3)
+    return ddpg.ddpg_config("quadratic_bandit", **{**base, **kw})
+
+
+def filled_state(cfg, key):
+    ts = ddpg.init(cfg, key)
+    k = jax.random.split(key, 5)
+    n, O, d = 32, cfg.obs_size, cfg.action_size
+    data = {"obs": jax.random.normal(k[0], (n, O)), "action": jax.random.uniform(k[1], (n, d), minval=-1, maxval=1),
+            "reward": jax.random.normal(k[2], (n,)), "next_obs": jax.random.normal(k[3], (n, O)),
+            "terminated": jnp.arange(n) % 4 == 0, "noise": 0.3 * jax.random.normal(k[4], (n, d))}
+    obs_stats = ddpg.stats_update(ts.obs_stats, data["obs"])
+    # targets different from the online nets, so a wrong network choice would show
+    actor_net, critic_net = ddpg.networks(cfg)
+    return ts.replace(obs_stats=obs_stats, buffer=replay.add(ts.buffer, data),
+                      actor_target=actor_net.init(jax.random.key(7), jnp.zeros((1, O))),
+                      critic_target=critic_net.init(jax.random.key(8), jnp.zeros((1, O)), jnp.zeros((1, d)))), data
+
+
+@pytest.mark.parametrize("noise", ["gaussian", "ou"])
+def test_critic_targets_equal_a_hand_computed_average_for_fixed_noise_draws(noise):
+    cfg = bandit_cfg(sigma=0.3, gamma=0.9, noise=noise, ou_theta=0.5, ou_dt=0.1)
+    ts, data = filled_state(cfg, jax.random.key(0))
+    actor_net, critic_net = ddpg.networks(cfg)
+    key = jax.random.key(3)
+    s2 = ddpg.normalize(ts.obs_stats, data["next_obs"])
+    mu2 = actor_net.apply(ts.actor_target, s2)
+    # the same D1 draws the learner makes from this key, built by hand
+    eps = jax.random.normal(key, (cfg.d1, 32, cfg.action_size))
+    if noise == "gaussian":
+        n = 0.3 * eps
+    else:  # OU, given the stored N_i: n_j = N_i - θ N_i dt + σ √dt ε_j
+        n = data["noise"] - 0.5 * data["noise"] * 0.1 + 0.3 * np.sqrt(0.1) * eps
+    q_draws = np.stack([np.asarray(critic_net.apply(ts.critic_target, s2, jnp.clip(mu2 + n[j], -1, 1)))
+                        for j in range(cfg.d1)])
+    r, term = np.asarray(data["reward"]), np.asarray(data["terminated"], np.float64)
+    expected = r + 0.9 * (1 - term) * q_draws.mean(0)
+    plain = r + 0.9 * (1 - term) * np.asarray(critic_net.apply(ts.critic_target, s2, mu2))
+    batch = {k: v for k, v in data.items()}
+    for c, want in ((crit.EXPECTED, expected), (crit.STANDARD, plain), (crit.SURROGATE, plain)):
+        got = ddpg.critic_targets(cfg.replace(criterion=jnp.asarray(c)), ts, batch, key)
+        np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-6)
+    assert np.abs(expected - plain).max() > 1e-4
+
+
+def test_expected_actor_gradient_is_the_average_over_perturbed_actions():
+    cfg = bandit_cfg(sigma=0.4, criterion="expected")
+    ts, data = filled_state(cfg, jax.random.key(1))
+    actor_net, critic_net = ddpg.networks(cfg)
+    key = jax.random.key(5)
+    s = ddpg.normalize(ts.obs_stats, data["obs"])
+    n = 0.4 * jax.random.normal(key, (cfg.d2, 32, cfg.action_size))
+
+    def by_hand(actor):
+        mu = actor_net.apply(actor, s)
+        return jnp.mean(jnp.stack([critic_net.apply(ts.critic, s, jnp.clip(mu + n[j], -1, 1)) for j in range(cfg.d2)]))
+
+    got = jax.grad(lambda a: ddpg.actor_objective(cfg, a, ts.critic, ts.obs_stats, data, key))(ts.actor)
+    want = jax.grad(by_hand)(ts.actor)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-4, atol=1e-7)
+    # DDPG's objective: Q at μ(s) itself
+    plain = jax.grad(lambda a: ddpg.actor_objective(cfg.replace(criterion=jnp.asarray(0)), a, ts.critic, ts.obs_stats,
+                                                    data, key))(ts.actor)
+    want = jax.grad(lambda a: jnp.mean(critic_net.apply(ts.critic, s, actor_net.apply(a, s))))(ts.actor)
+    for g, w in zip(jax.tree.leaves(plain), jax.tree.leaves(want)):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-4, atol=1e-7)
+
+
+def test_surrogate_buffer_holds_mu_while_the_env_received_mu_plus_noise():
+    # The quadratic bandit's reward reveals the executed action: r = -Σ(a_env - target)².
+    for c in ("standard", "surrogate"):
+        cfg = bandit_cfg(sigma=0.3, criterion=c, num_envs=16, num_steps=1_600, eval_every=800, learning_starts=160)
+        ts = ddpg.init(cfg, jax.random.key(0))
+        for i in range(3):
+            ts, _ = ddpg.act(cfg, ts, jax.random.key(10 + i))
+        d = jax.tree.map(np.asarray, ts.buffer.data)
+        n = int(ts.buffer.size)
+        a, noise, r = d["action"][:n], d["noise"][:n], d["reward"][:n]
+        target = np.asarray(cfg.env.target)
+        r_if = lambda act: -((act - target) ** 2).sum(-1)
+        if c == "surrogate":
+            mu = np.asarray(ddpg.policy(cfg, ts, jnp.ones((1, 1))))[0]  # the actor did not change: no update yet
+            np.testing.assert_allclose(a, np.broadcast_to(mu, a.shape), atol=1e-6)
+            np.testing.assert_allclose(r, r_if(np.clip(a + noise, -1, 1)), rtol=1e-5, atol=1e-6)
+            assert np.abs(r - r_if(a)).max() > 1e-3
+        else:
+            np.testing.assert_allclose(r, r_if(a), rtol=1e-5, atol=1e-6)  # a_env, the action that paid r
+
+
+def test_with_sigma_zero_the_three_learners_are_the_same_algorithm():
+    f = jax.jit(ddpg.train_state)
+    outs = [f(bandit_cfg(sigma=0.0, criterion=c), jax.random.key(2)) for c in ("standard", "expected", "surrogate")]
+    for ts, curves in outs[1:]:
+        for a, b in zip(jax.tree.leaves(ts.actor), jax.tree.leaves(outs[0][0].actor)):
+            np.testing.assert_array_equal(a, b)
+        for k in curves:
+            np.testing.assert_array_equal(curves[k], outs[0][1][k])
+    ts_e, _ = f(bandit_cfg(sigma=0.3, criterion="expected"), jax.random.key(2))
+    ts_s, _ = f(bandit_cfg(sigma=0.3, criterion="surrogate"), jax.random.key(2))
+    assert not np.array_equal(jax.tree.leaves(ts_e.actor)[0], jax.tree.leaves(ts_s.actor)[0])
+
+
+def test_all_three_reach_the_optimum_of_the_quadratic_bandit():
+    # r(a) = -Σ (a - target)²: under any noise σ the best mean is the target, for every criterion.
+    # The actor starts at μ ≈ 0, 0.58 away; each learner must end within 0.1 of the target.
+    cfg = bandit_cfg(sigma=0.2, num_steps=4_000, eval_every=1_000, learning_starts=200, buffer_size=4_000)
+    run = lambda c, k: ddpg.policy(c, ddpg.train_state(c, k)[0], jnp.ones((1, 1)))[0]
+    res = sweep(run, cfg, grid(criterion=[0, 1, 2]), seeds=2)
+    target = np.asarray(cfg.env.target)
+    for mu in res.metrics["value"]:
+        assert np.linalg.norm(mu - target) < 0.1, mu
+
+
+def test_time_limits_truncate_and_terminations_are_counted_apart():
+    # The linear-quadratic task never terminates: every episode ends at the time limit.
+    cfg = ddpg.ddpg_config("linear_quadratic", num_steps=200, eval_every=100, learning_starts=50, buffer_size=200, batch_size=32,
+                           max_episode_steps=10, eval_steps=20, eval_envs=2)
+    out = jax.jit(ddpg.train)(cfg, jax.random.key(0))
+    np.testing.assert_array_equal(out["episodes_terminated"], [0, 0])
+    np.testing.assert_array_equal(out["episodes_truncated"], [10, 10])
+    np.testing.assert_array_equal(out["test_episodes"][:, 0], [4, 4])  # 2 envs × 20 steps / 10
+    # the bandit terminates after every step
+    out = jax.jit(ddpg.train)(bandit_cfg(), jax.random.key(0))
+    np.testing.assert_array_equal(out["episodes_terminated"], [500, 500])
+    np.testing.assert_array_equal(out["episodes_truncated"], [0, 0])
+
+
+def test_running_observation_statistics_match_numpy():
+    x = np.random.default_rng(0).normal(2.0, 3.0, (300, 4)).astype(np.float32)
+    st = ddpg.stats_init(4)
+    for chunk in np.split(x, 6):
+        st = ddpg.stats_update(st, jnp.asarray(chunk))
+    np.testing.assert_allclose(st.mean, x.mean(0), rtol=1e-4)
+    np.testing.assert_allclose(st.m2 / st.count, x.var(0), rtol=1e-3)
+    z = np.asarray(ddpg.normalize(st, jnp.asarray(x)))
+    assert np.abs(z).max() <= 5.0 and np.abs(z.mean(0)).max() < 1e-3
+
+
+def test_brax_task_steps_inside_the_learner():
+    cfg = ddpg.ddpg_config("inverted_pendulum", backend="spring", num_steps=64, eval_every=64, learning_starts=32,
+                           buffer_size=64, batch_size=16, eval_steps=8, eval_envs=1, max_episode_steps=20)
+    ts, out = jax.jit(ddpg.train_state)(cfg, jax.random.key(0))
+    assert cfg.obs_size == 4 and cfg.action_size == 1
+    assert int(ts.buffer.size) == 64 and np.isfinite(np.asarray(out["critic_loss"])).all()
+    assert int(out["episodes_terminated"][0] + out["episodes_truncated"][0]) >= 1
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(env="pong"), "argument 'env'"),
+        (dict(env="halfcheetah", backend="bullet"), "argument 'backend'"),
+        (dict(env="quadratic_bandit", backend="mjx"), "argument 'backend'"),
+        (dict(sigma=-0.1), "argument 'sigma'"),
+        (dict(tau=0.0), "argument 'tau'"),
+        (dict(tau=1.5), "argument 'tau'"),
+        (dict(gamma=1.0), "argument 'gamma'"),
+        (dict(criterion="greedy"), "argument 'criterion'"),
+        (dict(noise="uniform"), "argument 'noise'"),
+        (dict(batch_size=512), "argument 'batch_size'"),
+        (dict(eval_every=333), "argument 'eval_every'"),
+        (dict(d1=0), "argument 'd1'"),
+        (dict(test_sigmas=[0.1, -0.2]), "argument 'test_sigmas'"),
+    ],
+)
+def test_bad_input_is_refused_before_compiling(kw, match):
+    kw = {"env": "quadratic_bandit", "num_steps": 1_000, "eval_every": 500, "learning_starts": 100, **kw}
+    with pytest.raises(ValueError, match=match):
+        ddpg.ddpg_config(**kw)
+
+
+def test_a_bad_grid_value_is_refused_by_the_sweep_before_compiling():
+    with pytest.raises(ValueError, match="argument 'sigma'"):
+        sweep(ddpg.train, bandit_cfg(), grid(sigma=[0.1, -1.0]), seeds=1)
