@@ -101,6 +101,13 @@ def test_surrogate_buffer_holds_mu_while_the_env_received_mu_plus_noise():
             assert np.abs(r - r_if(a)).max() > 1e-3
         else:
             np.testing.assert_allclose(r, r_if(a), rtol=1e-5, atol=1e-6)  # a_env, the action that paid r
+    # random_warmup: before learning starts the chosen actions are uniform on the box, not μ(s)
+    cfg = bandit_cfg(sigma=0.3, criterion="surrogate", num_envs=16, num_steps=1_600, eval_every=800,
+                     learning_starts=160, random_warmup=True)
+    ts = ddpg.init(cfg, jax.random.key(0))
+    ts, _ = ddpg.act(cfg, ts, jax.random.key(1), warmup=True)
+    a = np.asarray(ts.buffer.data["action"][: int(ts.buffer.size)])
+    assert a.std(0).min() > 0.3 and np.abs(a).max() <= 1.0
 
 
 def test_with_sigma_zero_the_three_learners_are_the_same_algorithm():

@@ -49,7 +49,8 @@ class DDPGConfig:
     ``batch_size``, ``learning_starts``, ``train_every`` (acting steps per gradient step),
     ``d1``/``d2`` (Expected's noise draws for the target and the actor), ``max_episode_steps``
     (the time limit: a truncation, bootstrapped through), ``eval_every``, ``eval_envs`` and
-    ``eval_steps``, and ``reset_every`` (acting steps between refreshes of the reset states).
+    ``eval_steps``, ``reset_every`` (acting steps between refreshes of the reset states) and
+    ``random_warmup`` (uniform chosen actions before learning starts, see :func:`act`).
     """
 
     sigma: jax.Array = 0.2
@@ -80,6 +81,7 @@ class DDPGConfig:
     eval_envs: int = struct.field(pytree_node=False, default=4)
     eval_steps: int = struct.field(pytree_node=False, default=1_000)
     reset_every: int = struct.field(pytree_node=False, default=32)
+    random_warmup: bool = struct.field(pytree_node=False, default=False)
 
     @property
     def obs_size(self) -> int:
@@ -311,15 +313,24 @@ def _step_envs(cfg: DDPGConfig, env_state, t_episode, action):
 
 
 # --------------------------------------------------------------------------------------------- acting
-def act(cfg: DDPGConfig, ts: TrainState, key):
-    """One acting step of all envs: a_chosen = μ(s), a_env = clip(a_chosen + n), store, step."""
+def act(cfg: DDPGConfig, ts: TrainState, key, warmup=False):
+    """One acting step of all envs: a_chosen = μ(s), a_env = clip(a_chosen + n), store, step.
+
+    With ``warmup`` (before learning starts, if ``cfg.random_warmup``) a_chosen is drawn uniformly
+    from the action box instead of μ(s): the critic then sees chosen actions away from μ, which
+    Surrogate's critic, trained on a_chosen only, needs to tell ∇_a Q_σ at all.
+    """
     actor_net, _ = networks(cfg)
+    k_noise, k_warm = jax.random.split(key)
     obs = ts.env_state.obs.astype(jnp.float32)
     obs_stats = stats_update(ts.obs_stats, obs)
     # a_chosen <- μ(s_t | φ)
     a_chosen = actor_net.apply(ts.actor, normalize(obs_stats, obs))
+    if cfg.random_warmup:
+        a_rand = jax.random.uniform(k_warm, a_chosen.shape, a_chosen.dtype, -1.0, 1.0)
+        a_chosen = jnp.where(warmup, a_rand, a_chosen)
     # a_env <- a_chosen + N_t (clipped to the action box)
-    n = noise_step(cfg, key, ts.noise)
+    n = noise_step(cfg, k_noise, ts.noise)
     a_env = perturb(a_chosen, n)
     # r_t, s_{t+1} <- ACT(a_env)
     nxt, t, terminated, truncated = _step_envs(cfg, ts.env_state, ts.t_episode, a_env)
@@ -462,7 +473,8 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
         # Fresh reset states every reset_every acting steps, not every step: a Brax reset costs a step.
         ts = jax.lax.cond(u % pool_every == 0, lambda ts: ts.replace(reset_pool=_reset(cfg, k_pool)),
                           lambda ts: ts, ts)
-        ts, stats = jax.lax.scan(lambda ts, i: act(cfg, ts, jax.random.fold_in(k_act, i)), ts,
+        warmup = u * unit < cfg.learning_starts
+        ts, stats = jax.lax.scan(lambda ts, i: act(cfg, ts, jax.random.fold_in(k_act, i), warmup), ts,
                                  jnp.arange(cfg.train_every))
         stats = jax.tree.map(jnp.sum, stats)
         nan = jnp.full((), jnp.nan, jnp.float32)
