@@ -324,9 +324,8 @@ def init(cfg: DDQNConfig, net, key) -> TrainState:
 def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
     """Trains one agent for ``num_steps`` env steps; curves come back per evaluation block ``[T/N]``.
 
-    Returns ``(final TrainState, curves)``; :func:`train` returns the curves only.
-
-    Returns ``train_return`` (mean score of the training episodes finished in the block, played
+    Returns ``(final TrainState, curves)``; :func:`train` returns the curves only.  The curves:
+    ``train_return`` (mean score of the training episodes finished in the block, played
     with α-greedy exploration; NaN if none), ``test_return`` (ε = ``eval_eps``), ``test_return_beta
     [T/N, B]`` (ε = each β), ``td_loss`` and ``q_mean`` (means over the block's updates; NaN before
     learning starts), ``episodes_terminated`` and ``episodes_truncated`` (training episodes ended by
@@ -382,11 +381,8 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
 
 
 def train(cfg: DDQNConfig, key: jax.Array) -> dict[str, jax.Array]:
+    """The curves of :func:`train_state`: the jittable ``train(config, key)`` the sweep runs."""
     return train_state(cfg, key)[1]
-
-
-train.__doc__ = "The curves of :func:`train_state` (the jittable ``train(config, key)`` the sweep runs).\n\n" + (
-    train_state.__doc__ or "")
 
 
 def q_values(cfg: DDQNConfig, params, obs) -> jax.Array:
