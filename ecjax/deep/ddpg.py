@@ -108,22 +108,11 @@ class DDPGConfig:
             _checks.check_range("test_sigmas", self.test_sigmas, 0.0, np.inf)
         if self.noise not in ("gaussian", "ou"):
             raise ValueError(f"argument 'noise' must be 'gaussian' or 'ou'; got {self.noise!r}")
-        for name in ("num_steps", "num_envs", "buffer_size", "batch_size", "train_every", "d1", "d2",
-                     "max_episode_steps", "eval_every", "eval_envs", "eval_steps", "reset_every"):
+        for name in ("d1", "d2", "max_episode_steps", "eval_envs", "eval_steps", "reset_every"):
             _checks.check_positive_int(name, getattr(self, name))
-        _checks.check_positive_int("learning_starts", self.learning_starts, minimum=0)
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"argument 'hidden' must be a non-empty tuple of positive widths; got {self.hidden!r}")
-        unit = self.train_every * self.num_envs
-        if self.eval_every % unit:
-            raise ValueError(f"argument 'eval_every' ({self.eval_every}) must be a multiple of train_every × num_envs "
-                             f"({unit} env steps per update)")
-        if self.num_steps % self.eval_every:
-            raise ValueError(f"argument 'eval_every' ({self.eval_every}) must divide 'num_steps' ({self.num_steps})")
-        held = min(max(self.learning_starts, unit), self.buffer_size)
-        if self.batch_size > held:
-            raise ValueError(f"argument 'batch_size' ({self.batch_size}) is larger than what the buffer holds at the "
-                             f"first update ({held} transitions); raise learning_starts or lower batch_size")
+        replay.check_schedule(self)
 
 
 def ddpg_config(env, sigma=0.2, criterion="standard", backend=None, env_kwargs=None, **kw) -> DDPGConfig:

@@ -110,21 +110,9 @@ class DDQNConfig:
         _checks.check_range("eval_eps", self.eval_eps, 0.0, 1.0)
         if np.size(self.betas):
             _checks.check_range("betas", self.betas, 0.0, 1.0)
-        for name in ("num_steps", "num_envs", "buffer_size", "batch_size", "train_every", "eval_every",
-                     "eval_envs", "eval_steps"):
+        for name in ("eval_envs", "eval_steps"):
             _checks.check_positive_int(name, getattr(self, name))
-        _checks.check_positive_int("learning_starts", self.learning_starts, minimum=0)
-        unit = self.train_every * self.num_envs
-        if self.eval_every % unit:
-            raise ValueError(f"argument 'eval_every' ({self.eval_every}) must be a multiple of train_every × num_envs "
-                             f"({self.train_every} × {self.num_envs} = {unit} env steps per update)")
-        if self.num_steps % self.eval_every:
-            raise ValueError(f"argument 'eval_every' ({self.eval_every}) must divide 'num_steps' ({self.num_steps})")
-        held = min(max(self.learning_starts, unit), self.buffer_size)
-        if self.batch_size > held:
-            raise ValueError(f"argument 'batch_size' ({self.batch_size}) is larger than what the buffer holds at the "
-                             f"first update ({held} transitions: learning_starts={self.learning_starts}, "
-                             f"buffer_size={self.buffer_size}); raise learning_starts or lower batch_size")
+        replay.check_schedule(self)
         if self.target_alpha not in ("final", "current"):
             raise ValueError(f"argument 'target_alpha' must be 'final' or 'current'; got {self.target_alpha!r}")
         if self.obs_dtype not in ("float32", "uint8"):

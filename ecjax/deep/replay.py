@@ -46,3 +46,27 @@ def sample(buf: Replay, key: jax.Array, batch_size: int) -> Any:
     """``batch_size`` transitions drawn uniformly, with replacement, from the filled slots (leaves ``[batch, ...]``)."""
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.size, 1))
     return jax.tree.map(lambda d: d[idx], buf.data)
+
+
+def check_schedule(cfg) -> None:
+    """The off-policy loop's static counts, shared by α-DDQN and σ-DDPG configs: positive, and consistent.
+
+    ``cfg`` has ``num_steps, num_envs, train_every, eval_every, learning_starts, buffer_size, batch_size``.
+    Raises a ``ValueError`` naming the argument (before anything is compiled).
+    """
+    from ecjax import _checks
+
+    for name in ("num_steps", "num_envs", "buffer_size", "batch_size", "train_every", "eval_every"):
+        _checks.check_positive_int(name, getattr(cfg, name))
+    _checks.check_positive_int("learning_starts", cfg.learning_starts, minimum=0)
+    unit = cfg.train_every * cfg.num_envs
+    if cfg.eval_every % unit:
+        raise ValueError(f"argument 'eval_every' ({cfg.eval_every}) must be a multiple of train_every × num_envs "
+                         f"({cfg.train_every} × {cfg.num_envs} = {unit} env steps per update)")
+    if cfg.num_steps % cfg.eval_every:
+        raise ValueError(f"argument 'eval_every' ({cfg.eval_every}) must divide 'num_steps' ({cfg.num_steps})")
+    held = min(max(cfg.learning_starts, unit), cfg.buffer_size)
+    if cfg.batch_size > held:
+        raise ValueError(f"argument 'batch_size' ({cfg.batch_size}) is larger than what the buffer holds at the "
+                         f"first update ({held} transitions: learning_starts={cfg.learning_starts}, "
+                         f"buffer_size={cfg.buffer_size}); raise learning_starts or lower batch_size")
