@@ -195,3 +195,22 @@ def test_bad_input_is_refused_before_compiling(kw, match):
 def test_a_bad_grid_value_is_refused_by_the_sweep_before_compiling():
     with pytest.raises(ValueError, match="argument 'sigma'"):
         sweep(ddpg.train, bandit_cfg(), grid(sigma=[0.1, -1.0]), seeds=1)
+
+
+@pytest.mark.slow
+def test_surrogate_reaches_the_closed_form_sigma_optimal_gain_of_the_lqr():
+    # x' = x + a, r = -(x² + a²), γ = 0.9: additive noise leaves the optimal feedback μ*(x) = -K x unchanged
+    # (certainty equivalence), K from the Riccati equation. Surrogate's critic sees only chosen actions,
+    # so it starts from uniformly random ones (random_warmup); then it must find the gain to within 0.15.
+    task = control.LinearQuadratic(c=1.0)
+    K = task.optimal_gain(0.9)
+    cfg = ddpg.ddpg_config(task, sigma=0.2, criterion="surrogate", gamma=0.9, num_steps=30_000, eval_every=30_000,
+                           learning_starts=2_000, buffer_size=30_000, eval_steps=20, eval_envs=2, actor_lr=1e-4,
+                           critic_l2=0.0, max_episode_steps=20, random_warmup=True)
+    xs = jnp.linspace(-0.5, 0.5, 11)[:, None]
+    run = lambda c, k: ddpg.policy(c, ddpg.train_state(c, k)[0], xs)[:, 0]
+    res = sweep(run, cfg, grid(), seeds=3)
+    slopes = [np.polyfit(np.asarray(xs[:, 0]), mu, 1)[0] for mu in res.metrics["value"]]
+    assert abs(np.mean(slopes) + K) < 0.15, (slopes, K)
+    for mu in res.metrics["value"]:
+        assert np.abs(mu + K * np.asarray(xs[:, 0])).max() < 0.25
