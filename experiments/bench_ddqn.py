@@ -22,13 +22,11 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ecjax.deep import ddqn
 from ecjax.sweeps.store import provenance, save_json

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from ecjax._numerics import ordered_dot, ordered_sum
+from ecjax._numerics import ordered_dot
 from ecjax.dp.mdp import FiniteMDP
 
 

@@ -110,7 +110,7 @@ class QLearningConfig:
     def check(self) -> None:
         """Refuses bad values before any work (see :mod:`ecjax._checks`)."""
         assert_mdp_shapes(self.mdp)
-        S, A = self.mdp.num_states, self.mdp.num_actions
+        S = self.mdp.num_states
         if np.shape(self.alpha) != (S,):
             raise ValueError(f"argument 'alpha' must be a state map α(s) of shape ({S},); got shape {np.shape(self.alpha)} "
                              "(use qlearning_config(..., alpha=0.3) for a constant)")
