@@ -141,11 +141,47 @@ def test_time_limits_truncate_and_terminations_are_counted_apart():
     out = jax.jit(ddpg.train)(cfg, jax.random.key(0))
     np.testing.assert_array_equal(out["episodes_terminated"], [0, 0])
     np.testing.assert_array_equal(out["episodes_truncated"], [10, 10])
-    np.testing.assert_array_equal(out["test_episodes"][:, 0], [4, 4])  # 2 envs × 20 steps / 10
+    np.testing.assert_array_equal(out["test_episodes"][:, 0], [2, 2])  # one episode in each eval env
     # the bandit terminates after every step
     out = jax.jit(ddpg.train)(bandit_cfg(), jax.random.key(0))
     np.testing.assert_array_equal(out["episodes_terminated"], [500, 500])
     np.testing.assert_array_equal(out["episodes_truncated"], [0, 0])
+
+
+def test_test_return_is_the_return_of_mu_rolled_out_by_hand():
+    # evaluate plays one episode per eval env from fresh resets; redo the noise-free level in NumPy.
+    cfg = ddpg.ddpg_config("linear_quadratic", num_steps=200, eval_every=100, learning_starts=50, buffer_size=200,
+                           batch_size=32, max_episode_steps=12, eval_steps=30, eval_envs=3, test_sigmas=[0.2])
+    ts, _ = jax.jit(ddpg.train_state)(cfg, jax.random.key(0))
+    key = jax.random.key(5)
+    ev = ddpg.evaluate(cfg, ts, key)
+    k_reset, k_run = jax.random.split(key)
+    E = cfg.eval_envs
+    x = np.asarray(ddpg._reset(cfg, k_reset, 2 * E).obs)
+    sig = np.repeat([0.0, 0.2], E)[:, None]
+    total = np.zeros(2 * E)
+    for i in range(cfg.max_episode_steps):
+        eps = np.asarray(jax.random.normal(jax.random.fold_in(k_run, i), (2 * E, 1), jnp.float32))
+        a = np.clip(np.asarray(ddpg.policy(cfg, ts, jnp.asarray(x))) + sig * eps, -1, 1)
+        total += -(x[:, 0] ** 2 + a[:, 0] ** 2)
+        x = (x + a).astype(np.float32)
+    np.testing.assert_allclose(ev["mean"], total.reshape(2, E).mean(1), rtol=1e-4)
+    np.testing.assert_array_equal(ev["episodes"], [3, 3])
+
+
+class _BadShapes:
+    observation_size, action_size = 3, 1
+
+    def reset(self, key):
+        return control.State(obs=jnp.zeros(2), reward=jnp.zeros(()), done=jnp.zeros(()))
+
+    def step(self, state, action):
+        return state
+
+
+def test_a_task_whose_observations_do_not_fit_the_networks_is_refused():
+    with pytest.raises(ValueError, match="argument 'env'.*obs of shape \\(2,\\)"):
+        ddpg.ddpg_config(_BadShapes())
 
 
 def test_running_observation_statistics_match_numpy():

@@ -124,6 +124,7 @@ def ddpg_config(env, sigma=0.2, criterion="standard", backend=None, env_kwargs=N
         task, name = env, type(env).__name__
     else:
         raise ValueError(f"argument 'env' must be one of {list(control.NAMES)} or a task with Brax's API; got {env!r}")
+    _check_task(task)
     cfg = DDPGConfig(env=task, env_name=name, **kw)
     f32 = ("actor_lr", "critic_lr", "critic_l2", "tau", "gamma", "ou_theta", "ou_dt", "test_sigmas")
     cfg = cfg.replace(sigma=jnp.asarray(sigma, jnp.float32),
@@ -131,6 +132,25 @@ def ddpg_config(env, sigma=0.2, criterion="standard", backend=None, env_kwargs=N
                       **{k: jnp.asarray(getattr(cfg, k), jnp.float32) for k in f32})
     cfg.check()
     return cfg
+
+
+def _check_task(task) -> None:
+    """The task's states must fit the networks built from its sizes: ``obs [observation_size]`` from
+    ``reset`` and ``step``, scalar ``reward`` and ``done``.  Traced abstractly (nothing runs)."""
+    O, d = task.observation_size, task.action_size
+    for name, v in (("observation_size", O), ("action_size", d)):
+        if not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"argument 'env': {name} must be a positive int; got {v!r}")
+    s0 = jax.eval_shape(task.reset, jax.random.key(0))
+    s1 = jax.eval_shape(task.step, s0, jax.ShapeDtypeStruct((int(d),), jnp.float32))
+    for where, st in (("reset", s0), ("step", s1)):
+        if tuple(st.obs.shape) != (int(O),):
+            raise ValueError(f"argument 'env': {where} returns obs of shape {tuple(st.obs.shape)}, but "
+                             f"observation_size is {O}: the networks take obs [{O}]")
+        for f in ("reward", "done"):
+            if tuple(getattr(st, f).shape) != ():
+                raise ValueError(f"argument 'env': {where} returns {f} of shape {tuple(getattr(st, f).shape)}; "
+                                 "a scalar is needed")
 
 
 # ------------------------------------------------------------------------------------------- networks
@@ -401,42 +421,39 @@ def update(cfg: DDPGConfig, ts: TrainState, key):
 # ------------------------------------------------------------------------------------------ evaluation
 def evaluate(cfg: DDPGConfig, ts: TrainState, key) -> dict[str, jax.Array]:
     """Test returns of μ on fresh episodes: noise-free (the paper's "Test") and with N(0, σ'²) for each σ'
-    in ``test_sigmas``.  ``eval_envs`` envs per level run ``eval_steps`` steps; finished episodes are averaged.
+    in ``test_sigmas``.  Each level plays one episode in each of ``eval_envs`` envs, for at most
+    ``eval_steps`` steps; an episode counts once it terminates or reaches the time limit.
 
-    Returns ``mean [1+B]`` (NaN if no episode finished) and ``episodes [1+B]``.
+    The loop stops as soon as every episode has ended (a ``while_loop``: no resets inside, and short
+    episodes early in training cost little).  Returns ``mean [1+B]`` (NaN where no episode ended)
+    and ``episodes [1+B]``.
     """
     actor_net, _ = networks(cfg)
     levels = jnp.concatenate([jnp.zeros(1, jnp.float32), jnp.reshape(cfg.test_sigmas, (-1,))])
     L, E = levels.shape[0], cfg.eval_envs
     k_reset, k_run = jax.random.split(key)
-    state = _reset(cfg, k_reset, L * E)
     sig = jnp.repeat(levels, E)[:, None]
 
-    def step(carry, k):
-        state, t, score, total, count = carry
-        k_noise, k_reset = jax.random.split(k)
+    def running(carry):
+        i, _, _, _, ended = carry
+        return (i < cfg.eval_steps) & ~jnp.all(ended)
+
+    def step(carry):
+        i, state, t, score, ended = carry
         mu = actor_net.apply(ts.actor, normalize(ts.obs_stats, state.obs))
-        a = perturb(mu, sig * jax.random.normal(k_noise, mu.shape, mu.dtype))
-        nxt, t, terminated, truncated = jax.vmap(_eval_step, (None, 0, 0, 0))(cfg, state, t, a)
-        done = terminated | truncated
-        score = score + nxt.reward
-        total, count = total + jnp.where(done, score, 0.0), count + done
-        fresh = _reset(cfg, k_reset, L * E)
-        return (_where_env(done, fresh, nxt), jnp.where(done, 0, t), jnp.where(done, 0.0, score), total, count), None
+        a = perturb(mu, sig * jax.random.normal(jax.random.fold_in(k_run, i), mu.shape, mu.dtype))
+        nxt, t, terminated, truncated = _step_envs(cfg, state, t, a)
+        # An ended episode's env keeps stepping (its state is never used again); its score is frozen.
+        score = jnp.where(ended, score, score + nxt.reward)
+        return i + 1, nxt, t, score, ended | terminated | truncated
 
     z = jnp.zeros(L * E, jnp.float32)
-    carry = (state, jnp.zeros(L * E, jnp.int32), z, z, jnp.zeros(L * E, jnp.int32))
-    (_, _, _, total, count), _ = jax.lax.scan(step, carry, jax.random.split(k_run, cfg.eval_steps))
-    total, count = total.reshape(L, E).sum(-1), count.reshape(L, E).sum(-1)
+    carry = (jnp.zeros((), jnp.int32), _reset(cfg, k_reset, L * E), jnp.zeros(L * E, jnp.int32), z,
+             jnp.zeros(L * E, bool))
+    _, _, _, score, ended = jax.lax.while_loop(running, step, carry)
+    total = jnp.where(ended, score, 0.0).reshape(L, E).sum(-1)
+    count = ended.reshape(L, E).sum(-1)
     return {"mean": jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan), "episodes": count}
-
-
-def _eval_step(cfg, state, t, a):
-    nxt = control.strong(cfg.env.step(state, a))
-    nxt = nxt.replace(obs=jnp.asarray(nxt.obs, jnp.float32), reward=jnp.asarray(nxt.reward, jnp.float32))
-    terminated = nxt.done > 0.5
-    t = t + 1
-    return nxt, t, terminated, (t >= cfg.max_episode_steps) & ~terminated
 
 
 # ----------------------------------------------------------------------------------------------- train

@@ -18,13 +18,23 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import State
+from flax import struct
 
 BRAX = ("inverted_pendulum", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
 BACKENDS = ("spring", "positional", "generalized", "mjx")
 TOY = ("quadratic_bandit", "linear_quadratic")
 NAMES = BRAX + TOY
 DEFAULT_BACKEND = "spring"
+
+
+@struct.dataclass
+class State:
+    """The toy tasks' state: the fields of Brax's ``State`` that the learners read (Brax itself is
+    imported only when a Brax task is made, so the rest of ecjax runs without it)."""
+
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
 
 
 def strong(tree: Any) -> Any:
@@ -49,7 +59,7 @@ class QuadraticBandit:
         self.action_size = int(self.target.shape[0])
 
     def reset(self, key) -> State:
-        return State(pipeline_state=None, obs=jnp.ones(1, jnp.float32), reward=jnp.zeros((), jnp.float32),
+        return State(obs=jnp.ones(1, jnp.float32), reward=jnp.zeros((), jnp.float32),
                      done=jnp.zeros((), jnp.float32))
 
     def step(self, state: State, action) -> State:
@@ -73,7 +83,7 @@ class LinearQuadratic:
 
     def reset(self, key) -> State:
         x = jax.random.uniform(key, (1,), jnp.float32, minval=-0.5, maxval=0.5)
-        return State(pipeline_state=None, obs=x, reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), jnp.float32))
+        return State(obs=x, reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), jnp.float32))
 
     def step(self, state: State, action) -> State:
         x = state.obs
