@@ -61,6 +61,17 @@ def bootstrap(criterion: jax.Array, v_greedy: jax.Array, v_explore: jax.Array, a
     return jnp.where(jnp.asarray(criterion) == EXPECTED, exploring_value(v_greedy, v_explore, alpha), v_greedy)
 
 
+def explore_value_if_expected(criterion: jax.Array, compute, v_greedy: jax.Array) -> jax.Array:
+    """``compute()`` (the costly ``v_explore``, e.g. D noise draws through a critic) for EXPECTED,
+    else ``v_greedy`` (which :func:`bootstrap` then ignores).
+
+    A ``lax.cond``: where the criterion is one value for the whole compiled call (the sweep's
+    ``split_axes=("criterion",)``), the other criteria skip the work; vmapped over criteria,
+    JAX runs both branches and selects, the same numbers either way.
+    """
+    return jax.lax.cond(jnp.asarray(criterion) == EXPECTED, compute, lambda: v_greedy)
+
+
 def td_target(reward, gamma, terminated, v_next):
     """``r + γ (1 - terminated) v(s')``: termination stops the bootstrap, truncation does not."""
     return reward + gamma * (1.0 - terminated) * v_next

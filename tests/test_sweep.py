@@ -184,3 +184,21 @@ def test_batch_size_is_checked_and_never_changes_results():
         assert len(part) == 15
         for k in whole.metrics:
             np.testing.assert_array_equal(part.metrics[k], whole.metrics[k])
+
+
+def test_split_axes_compile_once_per_value_and_agree_to_rounding():
+    cfg = ToyConfig()
+    g = grid(alpha=[0.1, 0.2, 0.3], lr=[1.0, 2.0])
+    TRACED.clear()
+    whole = sweep(toy_run, cfg, g, seeds=3)
+    assert len(TRACED) == 1
+    TRACED.clear()
+    split = sweep(toy_run, cfg, g, seeds=3, split_axes=("alpha",))
+    assert len(TRACED) == 3  # one compiled call per alpha
+    for k in whole.metrics:
+        # an unbatched alpha may compile to fused multiply-adds: an ulp, not more
+        np.testing.assert_allclose(split.metrics[k], whole.metrics[k], rtol=1e-14, atol=1e-14)
+    assert np.abs(split.metrics["final"] - whole.metrics["final"]).max() < 1e-14
+    np.testing.assert_array_equal(split.key_hash, whole.key_hash)
+    with pytest.raises(ValueError, match="split_axes"):
+        sweep(toy_run, cfg, g, seeds=3, split_axes=("gamma",))

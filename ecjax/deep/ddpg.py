@@ -373,8 +373,11 @@ def critic_targets(cfg: DDPGConfig, ts: TrainState, batch, key) -> jax.Array:
     mu2 = actor_net.apply(ts.actor_target, s2)                              # μ'(s'_i)
     v_greedy = critic_net.apply(ts.critic_target, s2, mu2)                  # Q'(s'_i, μ'(s'_i))
     # Expected: D1 noise terms n_j given N_i, and the mean of Q'(s'_i, clip(μ'(s'_i) + n_j))
-    n = noise_step(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d1, *batch["noise"].shape)))
-    v_explore = _noise_average(cfg, critic_net.apply(ts.critic_target, s2, perturb(mu2, n)), v_greedy)
+    def v_draws():
+        n = noise_step(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d1, *batch["noise"].shape)))
+        return _noise_average(cfg, critic_net.apply(ts.critic_target, s2, perturb(mu2, n)), v_greedy)
+
+    v_explore = crit.explore_value_if_expected(cfg.criterion, v_draws, v_greedy)
     v = crit.bootstrap(cfg.criterion, v_greedy, v_explore, 1.0)
     return jax.lax.stop_gradient(crit.td_target(batch["reward"], cfg.gamma, batch["terminated"].astype(v.dtype), v))
 
@@ -393,8 +396,11 @@ def actor_objective(cfg: DDPGConfig, actor, critic, obs_stats, batch, key):
     s = normalize(obs_stats, batch["obs"])
     mu = actor_net.apply(actor, s)
     q_greedy = critic_net.apply(critic, s, mu)
-    n = noise_step(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d2, *batch["noise"].shape)))
-    q_explore = _noise_average(cfg, critic_net.apply(critic, s, perturb(mu, n)), q_greedy)
+    def q_draws():
+        n = noise_step(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d2, *batch["noise"].shape)))
+        return _noise_average(cfg, critic_net.apply(critic, s, perturb(mu, n)), q_greedy)
+
+    q_explore = crit.explore_value_if_expected(cfg.criterion, q_draws, q_greedy)
     return jnp.mean(crit.bootstrap(cfg.criterion, q_greedy, q_explore, 1.0))
 
 

@@ -123,6 +123,7 @@ def sweep(
     step_axes: Mapping[str, Any] | None = None,
     name: str | None = None,
     batch_size: int | None = None,
+    split_axes: Sequence[str] = (),
 ) -> SweepResult:
     """Runs ``run(config', key)`` for every (grid point, seed) and returns one labelled table.
 
@@ -138,6 +139,11 @@ def sweep(
       batch_size: run the vmapped agents this many at a time inside the one compiled call
         (``lax.map``; the agent count is padded to a multiple).  ``None``: all at once.  Smaller
         slices keep the agents' state in cache; it changes speed and memory, never results.
+      split_axes: traced (numeric) axes to run as one compiled call per value, as static axes
+        are.  A learner's ``lax.cond`` on such a leaf then stays a real branch and skips the other
+        values' work (σ-DDPG's criterion: only Expected pays for its noise draws).  Keys and
+        rows are as without it; numbers agree to rounding, not bitwise (an unbatched leaf can
+        compile to fused multiply-adds that a batched one does not).
 
     Returns:
       A :class:`SweepResult` with one row per (grid point, seed), grid points in
@@ -155,6 +161,9 @@ def sweep(
     for n in common_random_numbers:
         if n not in g.names:
             raise ValueError(f"argument 'common_random_numbers' names '{n}', which is not a grid axis ({list(g.names)})")
+    for n in split_axes:
+        if n not in g.names:
+            raise ValueError(f"argument 'split_axes' names '{n}', which is not a grid axis ({list(g.names)})")
     validate(config, g)
 
     P, n_seeds = g.size, seeds_arr.size
@@ -167,13 +176,14 @@ def sweep(
     row_hash = np.repeat(hashes_pt, n_seeds)
     keys = agent_keys(row_seeds, row_hash)
 
-    static_names = [n for n in g.names if _is_static(config, n)]
+    static_names = [n for n in g.names if _is_static(config, n) or n in split_axes]
     traced_names = [n for n in g.names if n not in static_names]
     for n in traced_names:
         if row_vals[n].dtype.kind == "U":
             raise ValueError(f"grid axis '{n}' holds strings, but config field '{n}' is a traced (numeric) leaf")
     # One compiled call per combination of static values (shapes, choices); one jit(vmap) each.
-    static_rows = [tuple(row_vals[n][i].item() for n in static_names) for i in range(N)] if static_names else [()] * N
+    value_key = lambda v: v.item() if v.ndim == 0 else tuple(v.ravel().tolist())
+    static_rows = [tuple(value_key(row_vals[n][i]) for n in static_names) for i in range(N)]
     groups: dict[tuple, list[int]] = {}
     for i, combo in enumerate(static_rows):
         groups.setdefault(combo, []).append(i)

@@ -1,0 +1,265 @@
+"""The MuJoCo table's analogue at CPU scale: DDPG vs Expected vs Surrogate σ-DDPG on Brax physics.
+
+For each env, one ``ecjax.sweep`` call runs 3 criteria × the σ grid × seeds.  On
+InvertedPendulum the σ grid is 0 to 0.5 (the bias-sensitivity tradeoff; its σ = 0.2 rows are
+the table's); on the other envs σ = 0.2 only (the paper's setting).  Every ``eval_every`` steps
+each agent is tested on fresh episodes with the deterministic μ (the paper's "Test") and with
+smaller noise σ' = σ/4, σ/2, 3σ/4 (the no-improvement proposition: lowering the noise need not help).
+
+Settings: the paper's DDPG setup (64-64 actor and critic with layer norm, Adam 1e-4 / 1e-3, critic
+L2 1e-2, batch 64, τ 0.01, γ 0.99, observations normalised and clipped to ±5, one update per env
+step after 1,000 steps, Gaussian noise, D1 = D2 = 10 for Expected), a 100,000-transition buffer
+(the paper: 1e6), episodes cut at 1,000 steps and bootstrapped through the cut (the paper's code
+treated the cut as a terminal).  Brax's ``spring`` backend (``--backend mjx`` for MuJoCo's own).
+
+The criterion is a split axis (``sweep(..., split_axes=("criterion",))``): DDPG and Surrogate agents
+skip Expected's noise draws.  With ``--parallel`` (the default where there are 2+ CPUs) each env runs
+in its own process pinned to its own core: these small networks run faster on one core each than
+two processes' worth of work on two shared cores.
+
+Writes ``results/mujoco_ddpg/<env>/`` (table, metadata, figure) and ``results/mujoco_ddpg/{summary.json,
+figure.png, tradeoff.png}``.
+
+    python experiments/mujoco_ddpg.py                    # about 45 minutes on 2 cores
+    python experiments/mujoco_ddpg.py --envs inverted_pendulum --steps 8000 --sigmas 0 0.2 --seeds 2 --name mujoco_smoke
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+import multiprocessing as mp
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy import stats  # noqa: E402
+
+from ecjax import criterion as crit  # noqa: E402
+from ecjax.envs import control  # noqa: E402
+from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
+from ecjax.sweeps.store import save_json  # noqa: E402
+
+LABELS = {crit.STANDARD: "DDPG", crit.EXPECTED: "Expected σ-DDPG", crit.SURROGATE: "Surrogate σ-DDPG"}
+COLORS = {crit.STANDARD: "tab:gray", crit.EXPECTED: "tab:blue", crit.SURROGATE: "tab:orange"}
+# Per-env defaults sized to the CPU: (env steps per agent, eval_every, eval envs per noise level)
+DEFAULTS = {"inverted_pendulum": (60_000, 5_000, 4), "halfcheetah": (150_000, 10_000, 2),
+            "hopper": (100_000, 10_000, 2), "walker2d": (100_000, 10_000, 2), "ant": (100_000, 10_000, 2),
+            "humanoid": (100_000, 10_000, 2)}
+TEST_FRACTIONS = (0.25, 0.5, 0.75)  # σ' / σ
+TABLE_SIGMA = 0.2
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", nargs="+", default=["inverted_pendulum", "halfcheetah"])
+    p.add_argument("--grid-envs", nargs="*", default=["inverted_pendulum"], help="envs swept over --sigmas")
+    p.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--steps", type=int, default=None, help="env steps per agent (default: per env, see DEFAULTS)")
+    p.add_argument("--eval-every", type=int, default=None)
+    p.add_argument("--backend", default=None, help=f"one of {list(control.BACKENDS)} (default {control.DEFAULT_BACKEND})")
+    p.add_argument("--buffer-size", type=int, default=100_000)
+    p.add_argument("--final-points", type=int, default=3, help="evaluations averaged for the final score")
+    p.add_argument("--parallel", action=argparse.BooleanOptionalAction, default=(os.cpu_count() or 1) >= 2)
+    add_output_arguments(p, "mujoco_ddpg")
+    a = p.parse_args(argv)
+    for e in a.envs + a.grid_envs:
+        if e not in control.BRAX:
+            p.error(f"argument --envs/--grid-envs: {e!r} is not one of {list(control.BRAX)}")
+    if a.backend is not None and a.backend not in control.BACKENDS:
+        p.error(f"argument --backend must be one of {list(control.BACKENDS)}; got {a.backend!r}")
+    if any(s < 0 for s in a.sigmas):
+        p.error(f"argument --sigmas must be >= 0; got {a.sigmas}")
+    if any(e in a.grid_envs for e in a.envs) and TABLE_SIGMA not in a.sigmas:
+        p.error(f"argument --sigmas must include the table's σ = {TABLE_SIGMA}")
+    if a.seeds < 2:
+        p.error(f"argument --seeds must be >= 2 (confidence intervals); got {a.seeds}")
+    for e in a.envs:
+        steps, every = env_schedule(a, e)
+        if steps < 1 or every < 1 or steps % every:
+            p.error(f"arguments --steps and --eval-every: --eval-every must divide --steps; got {steps}, {every} for {e}")
+        if not 1 <= a.final_points <= steps // every:
+            p.error(f"argument --final-points must lie in [1, steps / eval_every]; got {a.final_points} for {e}")
+        if a.buffer_size < 64:
+            p.error(f"argument --buffer-size must be >= the batch (64); got {a.buffer_size}")
+    check_output_arguments(p, a)
+    return a
+
+
+def env_schedule(a, env):
+    steps, every, _ = DEFAULTS[env]
+    steps = a.steps if a.steps is not None else steps
+    every = a.eval_every if a.eval_every is not None else min(every, steps)
+    return steps, every
+
+
+def ci90(x: np.ndarray) -> tuple[float, float]:
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return float(np.mean(x)) if x.size else float("nan"), float("nan")
+    return float(x.mean()), float(stats.t.ppf(0.95, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+
+
+def band(curves: np.ndarray):
+    m = np.nanmean(curves, 0)
+    n = np.sum(np.isfinite(curves), 0)
+    h = stats.t.ppf(0.95, np.maximum(n - 1, 1)) * np.nanstd(curves, 0, ddof=1) / np.sqrt(np.maximum(n, 1))
+    return m, h
+
+
+def _pin(index: int) -> None:
+    # Each worker gets its own core, before JAX starts its thread pool.
+    cpus = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpus[index % len(cpus)]})
+
+
+def run_env(a, env: str) -> dict:
+    """One sweep call on one env; saves its folder and returns its summary (with the curves' bands)."""
+    from ecjax.deep import ddpg
+    from ecjax.sweeps import grid, save, sweep, zipped
+
+    t0 = time.perf_counter()
+    steps, every = env_schedule(a, env)
+    sigmas = a.sigmas if env in a.grid_envs else [TABLE_SIGMA]
+    cfg = ddpg.ddpg_config(env, sigma=sigmas[0], backend=a.backend, num_steps=steps, eval_every=every,
+                           buffer_size=min(a.buffer_size, steps), eval_envs=DEFAULTS[env][2], eval_steps=1_000,
+                           max_episode_steps=1_000, test_sigmas=[f * sigmas[0] for f in TEST_FRACTIONS])
+    g = grid(zipped(sigma=sigmas, test_sigmas=[[f * s for f in TEST_FRACTIONS] for s in sigmas]), criterion=[0, 1, 2])
+    x = np.arange(every, steps + 1, every)
+    curve_keys = ("train_return", "test_return", "test_return_sigma", "critic_loss", "actor_loss", "q_mean",
+                  "episodes_terminated", "episodes_truncated", "test_episodes")
+    res = sweep(ddpg.train, cfg, g, seeds=a.seeds, name=f"{a.name}/{env}", split_axes=("criterion",),
+                step_axes={k: x for k in curve_keys})
+    rate = len(res) * steps / res.timing["run_s"]
+    print(f"{env}: {len(res)} agents × {steps} steps: compile {res.timing['compile_s']:.0f}s, run "
+          f"{res.timing['run_s']:.0f}s ({rate:.0f} agent-steps/s)", flush=True)
+    k = a.final_points
+    final, bands = {}, {}
+    for s in sigmas:
+        for c in (0, 1, 2):
+            r = res.select(sigma=np.float32(s), criterion=c)
+            train, test, low = r.metrics["train_return"], r.metrics["test_return"], r.metrics["test_return_sigma"]
+            final[f"sigma={s:g}/{crit.NAMES[c]}"] = {
+                "train": ci90(np.nanmean(train[:, -k:], 1)),
+                "test": ci90(np.nanmean(test[:, -k:], 1)),
+                **{f"test_sigma'={f:g}σ": ci90(np.nanmean(low[:, -k:, i], 1)) for i, f in enumerate(TEST_FRACTIONS)},
+                # the no-improvement proposition, for learned agents: does acting greedily beat training?
+                "test_beats_train": float(np.mean(np.nanmean(test[:, -k:], 1) >= np.nanmean(train[:, -k:], 1))),
+                "episodes_terminated": int(r.metrics["episodes_terminated"].sum()),
+                "episodes_truncated": int(r.metrics["episodes_truncated"].sum()),
+            }
+            bands[f"sigma={s:g}/{crit.NAMES[c]}"] = {key: [v.tolist() for v in band(r.metrics[key])]
+                                                      for key in ("train_return", "test_return")}
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for c in (0, 1, 2):
+        for ax, key in zip(axes, ("train_return", "test_return")):
+            m, h = (np.asarray(v) for v in bands[f"sigma={TABLE_SIGMA:g}/{crit.NAMES[c]}"][key])
+            ax.plot(x, m, color=COLORS[c], label=LABELS[c])
+            ax.fill_between(x, m - h, m + h, color=COLORS[c], alpha=0.2)
+            ax.set_title(f"{env}, σ = {TABLE_SIGMA}: {'train' if key == 'train_return' else 'test'} return", fontsize=9)
+            ax.set_xlabel("env steps")
+    axes[0].legend(fontsize=7)
+    wall = time.perf_counter() - t0
+    out = {"env": env, "backend": a.backend or control.DEFAULT_BACKEND, "steps": steps, "eval_every": every,
+           "agents": len(res), "sigmas": sigmas, "final": final, "bands": bands, "x": x.tolist(),
+           "timing": res.timing, "agent_steps_per_s": rate, "wall_s": wall}
+    save(res, env, config=cfg, root=Path(a.out) / a.name, figure=fig,
+         extra={"experiment": "mujoco_ddpg", "env": env, "final": final, "env_wall_s": wall})
+    plt.close(fig)
+    return out
+
+
+def main(argv=None) -> Path:
+    a = parse_args(argv)
+    t0 = time.perf_counter()
+    root = Path(a.out) / a.name
+    if a.parallel and len(a.envs) > 1:
+        # Longest first, so the two cores finish together as nearly as the split allows.
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(len(a.envs), os.cpu_count() or 1), mp_context=ctx,
+                                 initializer=_pin_next, initargs=(ctx.Value("i", 0),)) as pool:
+            results = list(pool.map(run_env, [a] * len(a.envs), a.envs))
+    else:
+        results = [run_env(a, e) for e in a.envs]
+    by_env = {r["env"]: r for r in results}
+    summary = {"settings": vars(a), "envs": {e: {k: v for k, v in r.items() if k != "bands"} for e, r in by_env.items()},
+               "script_wall_s": time.perf_counter() - t0}
+    save_json(summary, root / "summary.json")
+    figure(by_env, root / "figure.png")
+    for e in a.envs:
+        if e in a.grid_envs and len(by_env[e]["sigmas"]) > 1:
+            tradeoff_figure(by_env[e], root / "tradeoff.png")
+    print_table(by_env)
+    print(f"results written to {root}/ in {summary['script_wall_s']:.0f}s")
+    return root
+
+
+
+def _pin_next(counter) -> None:
+    with counter.get_lock():
+        i = counter.value
+        counter.value += 1
+    _pin(i)
+
+
+def figure(by_env: dict, path: Path) -> None:
+    fig, axes = plt.subplots(2, len(by_env), figsize=(4.5 * len(by_env), 6.4), squeeze=False)
+    for j, (env, r) in enumerate(by_env.items()):
+        x = np.asarray(r["x"])
+        for i, key in enumerate(("train_return", "test_return")):
+            ax = axes[i, j]
+            for c in (0, 1, 2):
+                m, h = (np.asarray(v) for v in r["bands"][f"sigma={TABLE_SIGMA:g}/{crit.NAMES[c]}"][key])
+                ax.plot(x, m, color=COLORS[c], label=LABELS[c])
+                ax.fill_between(x, m - h, m + h, color=COLORS[c], alpha=0.2)
+            ax.set_title(f"{env} ({r['backend']}), σ = {TABLE_SIGMA}: {'train' if i == 0 else 'test'}", fontsize=9)
+            ax.set_xlabel("env steps")
+    axes[0, 0].set_ylabel("return (mean, 90% CI)")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def tradeoff_figure(r: dict, path: Path) -> None:
+    """Final train and test return against σ, per criterion; and test with σ' < σ."""
+    sig = np.asarray(r["sigmas"])
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for c in (0, 1, 2):
+        f = [r["final"][f"sigma={s:g}/{crit.NAMES[c]}"] for s in sig]
+        for ax, key, ls in ((axes[0], "train", "--"), (axes[0], "test", "-")):
+            m, h = np.array([e[key][0] for e in f]), np.nan_to_num(np.array([e[key][1] for e in f]))
+            ax.errorbar(sig, m, h, fmt=ls, marker="o", ms=3, capsize=2, color=COLORS[c], label=f"{LABELS[c]} {key}")
+        for fi, frac in enumerate((0.0,) + TEST_FRACTIONS):
+            key = "test" if frac == 0 else f"test_sigma'={frac:g}σ"
+            m = np.array([e[key][0] for e in f])
+            axes[1].plot(sig, m, marker="o", ms=3, color=COLORS[c], alpha=0.4 + 0.15 * fi,
+                         label=LABELS[c] if fi == 0 else None)
+    axes[0].set_title(f"{r['env']}: final return vs training σ (train dashed, test solid)", fontsize=9)
+    axes[1].set_title("test with σ' = 0, σ/4, σ/2, 3σ/4 (darker: more noise)", fontsize=9)
+    for ax in axes:
+        ax.set_xlabel("σ")
+    axes[0].legend(fontsize=6)
+    axes[1].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def print_table(by_env: dict) -> None:
+    for part in ("train", "test"):
+        print(f"\n{part} return at σ = {TABLE_SIGMA} (mean ± 90% CI over seeds, last evaluations)")
+        for env, r in by_env.items():
+            cells = [f"{r['final'][f'sigma={TABLE_SIGMA:g}/{n}'][part][0]:8.1f} ± {r['final'][f'sigma={TABLE_SIGMA:g}/{n}'][part][1]:6.1f}"
+                     for n in crit.NAMES]
+            print(f"  {env:18s} " + " | ".join(cells))
+
+
+if __name__ == "__main__":
+    main()
