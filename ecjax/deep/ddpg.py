@@ -405,8 +405,14 @@ def actor_objective(cfg: DDPGConfig, actor, critic, obs_stats, batch, key):
 
 
 def update(cfg: DDPGConfig, ts: TrainState, key):
+    """One gradient step on a batch sampled from the buffer (see :func:`learn`)."""
     k_sample, k_target, k_actor = jax.random.split(key, 3)
-    batch = replay.sample(ts.buffer, k_sample, cfg.batch_size)
+    return learn(cfg, ts, replay.sample(ts.buffer, k_sample, cfg.batch_size), k_target, k_actor)
+
+
+def learn(cfg: DDPGConfig, ts: TrainState, batch, k_target, k_actor):
+    """The boxes' update on ``batch`` (``[batch_size, ...]`` leaves): critic, then actor, then targets.
+    ``k_target`` draws Expected's D1 target noises, ``k_actor`` its D2 actor noises."""
     opt_a, opt_c = optimizers(cfg)
     y = critic_targets(cfg, ts, batch, k_target)
     (c_loss, q_mean), g_c = jax.value_and_grad(lambda c: critic_loss(cfg, c, ts.obs_stats, batch, y),

@@ -124,6 +124,7 @@ def sweep(
     name: str | None = None,
     batch_size: int | None = None,
     split_axes: Sequence[str] = (),
+    devices: int | str | Sequence[Any] | None = None,
 ) -> SweepResult:
     """Runs ``run(config', key)`` for every (grid point, seed) and returns one labelled table.
 
@@ -144,6 +145,11 @@ def sweep(
         values' work (σ-DDPG's criterion: only Expected pays for its noise draws).  Keys and
         rows are as without it; numbers agree to rounding, not bitwise (an unbatched leaf can
         compile to fused multiply-adds that a batched one does not).
+      devices: shard the agent axis over several devices, one jit (``shard_map``: each device
+        runs its block of agents as one device would).  ``None``: the default device; ``"all"``:
+        every local device; an int: that many local devices; or a list of devices.  On a CPU,
+        ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set before JAX starts) makes N
+        host devices, one thread each.  Each device's block holds at least two agents.
 
     Returns:
       A :class:`SweepResult` with one row per (grid point, seed), grid points in
@@ -164,6 +170,7 @@ def sweep(
     for n in split_axes:
         if n not in g.names:
             raise ValueError(f"argument 'split_axes' names '{n}', which is not a grid axis ({list(g.names)})")
+    mesh = _mesh(devices)
     validate(config, g)
 
     P, n_seeds = g.size, seeds_arr.size
@@ -206,8 +213,10 @@ def sweep(
         # Pad to >= 2 agents (and to a multiple of the slice) with copies of the last one.
         n = rows.size
         bs = None if batch_size is None or batch_size >= n else batch_size
-        fn = jax.jit(_batched(one, bs))
-        width = max(2, n) if bs is None else -(-n // bs) * bs
+        fn = jax.jit(_sharded(_batched(one, bs), mesh))
+        D = 1 if mesh is None else mesh.size
+        per_device = max(2, -(-n // D)) if bs is None else -(-max(2, -(-n // D)) // bs) * bs
+        width = D * per_device
         pad = np.concatenate([np.arange(n), np.full(width - n, n - 1)])
         args = (cfg, jax.tree.map(lambda v: v[pad], batched), keys[rows][pad])
         tc = time.perf_counter()
@@ -230,6 +239,36 @@ def sweep(
         name=name,
         axis_index={k: np.repeat(v, n_seeds) for k, v in g.indices().items()},
     )
+
+
+def _mesh(devices) -> Any:
+    """A one-axis ("agents") mesh over the requested devices, or ``None`` for the default device."""
+    if devices is None:
+        return None
+    local = jax.local_devices()
+    if isinstance(devices, str):
+        if devices != "all":
+            raise ValueError(f"argument 'devices' must be None, 'all', a count or a list of devices; got {devices!r}")
+        chosen = local
+    elif isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"argument 'devices' asks for {devices} devices; {len(local)} local device(s) exist "
+                             "(on a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=N makes N)")
+        chosen = local[: int(devices)]
+    else:
+        chosen = list(devices)
+        if not chosen or not all(isinstance(d, jax.Device) for d in chosen) or len(set(chosen)) != len(chosen):
+            raise ValueError(f"argument 'devices' must list distinct jax devices; got {devices!r}")
+    return jax.sharding.Mesh(np.asarray(chosen), ("agents",))
+
+
+def _sharded(f: Callable, mesh) -> Callable:
+    """``f(config, vals, keys)`` with the agent axis split over ``mesh``; the config is replicated."""
+    if mesh is None:
+        return f
+    P = jax.sharding.PartitionSpec
+    return jax.shard_map(f, mesh=mesh, in_specs=(P(), P("agents"), P("agents")), out_specs=P("agents"),
+                         check_vma=False)
 
 
 def _batched(one: Callable, batch_size: int | None) -> Callable:

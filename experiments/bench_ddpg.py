@@ -1,0 +1,233 @@
+"""Benchmark: σ-DDPG agent-env-steps per second on Brax envs, side by side in one run.
+
+At 1, 10, 100 and 300 agents (one env each, vmapped), for the same number of env steps, per env:
+
+1. ecjax end to end (``jit(vmap(ddpg.train))``), plain DDPG in the shared setting below;
+2. its parts alone, vmapped the same way: the env stepping with random actions (the learner's own
+   env step) and the network update on a fixed batch (critic target, critic and actor gradients,
+   Adam, soft targets; as many as the run takes).  What the end-to-end run spends beyond their sum
+   is the buffer, the exploration, the observation statistics and the bookkeeping;
+3. rejax 0.1.3's TD3 set up as DDPG (``bench_ddpg_rejax.py``, in its own virtual environment, given
+   with ``--rejax-python``): same env, backend, steps, agents, batch, buffer and warm-up;
+4. ecjax in the paper's setting (layer norm, critic L2, actor 1e-4), DDPG and Expected σ-DDPG
+   (D1 = D2 = 10), end to end, at the agent counts of ``--paper-agents``;
+5. each Brax backend's env stepping alone, 64 batched envs, random actions (the default backend's case).
+
+The shared setting: 64-64 ReLU actor and critic without layer norm, observation normalisation,
+batch 64, buffer 10,000, 500 uniform-action warm-up steps, then one gradient step per env step, τ 0.01,
+Gaussian noise 0.2, Adam 1e-3 for both nets, no critic L2.  Brax ``spring`` backend.  Writes
+``results/bench_ddpg/benchmark.json`` and ``scaling.png``.
+
+    python experiments/bench_ddpg.py --rejax-python .venv-rejax/bin/python
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from ecjax.deep import ddpg
+from ecjax.envs import control
+from ecjax.sweeps.store import provenance, save_json
+
+
+def configs(env: str, backend: str, steps: int, learning_starts: int, buffer_size: int):
+    common = dict(sigma=0.2, backend=backend, num_steps=steps, eval_every=steps, eval_steps=1, eval_envs=1,
+                  buffer_size=buffer_size, learning_starts=learning_starts, batch_size=64, tau=0.01,
+                  random_warmup=True)
+    shared = ddpg.ddpg_config(env, criterion="standard", layer_norm=False, actor_lr=1e-3, critic_lr=1e-3,
+                              critic_l2=0.0, **common)
+    paper = {c: ddpg.ddpg_config(env, criterion=c, **common) for c in ("standard", "expected")}
+    return shared, paper
+
+
+def timed(fn, *args) -> tuple[float, float]:
+    """(run seconds, compile seconds) of one call; compiled ahead of time, so nothing can recompile."""
+    t = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    c = time.perf_counter() - t
+    t = time.perf_counter()
+    jax.block_until_ready(compiled(*args))
+    return time.perf_counter() - t, c
+
+
+def end_to_end(cfg, n: int) -> tuple[float, float]:
+    """``jit(vmap(train))`` over n agents' keys, as research code (and rejax's benchmark) calls it."""
+    return timed(jax.vmap(ddpg.train, in_axes=(None, 0)), cfg, jax.random.split(jax.random.key(0), n))
+
+
+def parts(cfg, n: int) -> dict[str, float]:
+    """Seconds for the env stepping alone and the network updates alone (n agents vmapped)."""
+    T = cfg.num_steps
+    keys = jax.random.split(jax.random.key(0), n)
+
+    def env_only(key):
+        ts = ddpg.init(cfg, key)
+
+        def body(c, k):
+            st, t = c
+            a = jax.random.uniform(k, (cfg.num_envs, cfg.action_size), jnp.float32, -1.0, 1.0)
+            st, t, *_ = ddpg._step_envs(cfg, st, t, a)
+            return (st, t), st.reward.sum()
+
+        return jax.lax.scan(body, (ts.env_state, ts.t_episode), jax.random.split(key, T))[1].sum()
+
+    n_updates = T - cfg.learning_starts
+
+    def update_only(key):
+        ts = ddpg.init(cfg, key)
+        k = jax.random.split(key, 4)
+        O, d, B = cfg.obs_size, cfg.action_size, cfg.batch_size
+        batch = {"obs": jax.random.normal(k[0], (B, O)), "action": jax.random.uniform(k[1], (B, d), minval=-1, maxval=1),
+                 "reward": jax.random.normal(k[2], (B,)), "next_obs": jax.random.normal(k[3], (B, O)),
+                 "terminated": jnp.zeros(B, bool), "noise": jnp.zeros((B, d))}
+
+        def body(ts, i):
+            kk = jax.random.fold_in(key, i)
+            return ddpg.learn(cfg, ts, batch, kk, kk)[0], None
+
+        ts, _ = jax.lax.scan(body, ts, jnp.arange(n_updates))
+        return jax.tree.leaves(ts.actor)[0].sum()
+
+    return {name: timed(jax.vmap(f), keys)[0] for name, f in (("env", env_only), ("update", update_only))}
+
+
+def backend_rates(env: str, n_envs: int = 64, steps: int = 500) -> dict[str, float]:
+    """Env steps per second of each Brax backend, ``n_envs`` batched envs, random actions: the
+    figures behind the per-env default backend."""
+    rates = {}
+    for backend in control.BACKENDS:
+        task = control.make(env, backend=backend)
+
+        def run(key):
+            st = control.strong(jax.vmap(task.reset)(jax.random.split(key, n_envs)))
+
+            def body(st, k):
+                a = jax.random.uniform(k, (n_envs, task.action_size), jnp.float32, -1.0, 1.0)
+                st = control.strong(jax.vmap(task.step)(st, a))
+                return st, st.reward.sum()
+
+            return jax.lax.scan(body, st, jax.random.split(key, steps))[1].sum()
+
+        rates[backend] = n_envs * steps / timed(run, jax.random.key(0))[0]
+    return rates
+
+
+def rejax_rates(python: str, env: str, backend: str, agents, steps, learning_starts, buffer_size) -> dict:
+    cmd = [python, str(Path(__file__).with_name("bench_ddpg_rejax.py")), "--env", env, "--backend", backend,
+           "--agents", *map(str, agents), "--steps", str(steps), "--learning-starts", str(learning_starts),
+           "--buffer-size", str(buffer_size)]
+    done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", nargs="+", default=["inverted_pendulum", "halfcheetah"])
+    p.add_argument("--backend", default="spring")
+    p.add_argument("--agents", type=int, nargs="+", default=[1, 10, 100, 300])
+    p.add_argument("--paper-agents", type=int, nargs="*", default=[10, 100])
+    p.add_argument("--steps", type=int, default=1_500, help="env steps per agent")
+    p.add_argument("--learning-starts", type=int, default=500)
+    p.add_argument("--buffer-size", type=int, default=10_000)
+    p.add_argument("--rejax-python", default=None, help="python of a virtual environment with rejax 0.1.3 and brax")
+    p.add_argument("--backends", action=argparse.BooleanOptionalAction, default=True,
+                   help="also time every Brax backend's env stepping (64 envs, random actions)")
+    p.add_argument("--out", default="results")
+    a = p.parse_args(argv)
+    for e in a.envs:
+        if e not in control.BRAX:
+            p.error(f"argument --envs: {e!r} is not one of {list(control.BRAX)}")
+    if a.backend not in control.BACKENDS:
+        p.error(f"argument --backend must be one of {list(control.BACKENDS)}; got {a.backend!r}")
+    if a.steps <= a.learning_starts or a.learning_starts < 64:
+        p.error(f"arguments --steps and --learning-starts: need steps > learning_starts >= 64; got {a.steps}, "
+                f"{a.learning_starts}")
+    if min(a.agents + a.paper_agents) < 1:
+        p.error("arguments --agents and --paper-agents must be >= 1")
+    if a.buffer_size < 64:
+        p.error(f"argument --buffer-size must be >= the batch (64); got {a.buffer_size}")
+    if a.rejax_python is not None and not Path(a.rejax_python).exists():
+        p.error(f"argument --rejax-python: no such file {a.rejax_python}")
+
+    t0 = time.perf_counter()
+    out = {"settings": vars(a), "envs": {}}
+    for env in a.envs:
+        shared, paper = configs(env, a.backend, a.steps, a.learning_starts, a.buffer_size)
+        rows = {}
+        for n in a.agents:
+            e2e, comp = end_to_end(shared, n)
+            pt = parts(shared, n)
+            rows[str(n)] = {
+                "ecjax_agent_steps_per_s": n * a.steps / e2e, "ecjax_compile_s": comp,
+                "env_alone_steps_per_s": n * a.steps / pt["env"],
+                "update_alone_updates_per_s": n * (a.steps - a.learning_starts) / pt["update"],
+                "overhead_vs_parts": e2e / (pt["env"] + pt["update"]) - 1.0,
+            }
+            print(env, n, json.dumps(rows[str(n)]), flush=True)
+        for n in a.paper_agents:
+            for c, cfg in paper.items():
+                e2e, comp = end_to_end(cfg, n)
+                rows.setdefault(str(n), {})[f"paper_{c}_agent_steps_per_s"] = n * a.steps / e2e
+                print(env, n, c, f"{n * a.steps / e2e:.0f} agent-steps/s (paper setting)", flush=True)
+        if a.rejax_python:
+            rj = rejax_rates(a.rejax_python, env, a.backend, a.agents, a.steps, a.learning_starts, a.buffer_size)
+            out.setdefault("rejax_versions", rj["versions"])
+            for n in a.agents:
+                r = rows[str(n)]
+                r["rejax_agent_steps_per_s"] = rj["agent_steps_per_s"][str(n)]
+                r["rejax_compile_s"] = rj["compile_s"][str(n)]
+                r["speedup_vs_rejax"] = r["ecjax_agent_steps_per_s"] / r["rejax_agent_steps_per_s"]
+                print(env, n, f"rejax {r['rejax_agent_steps_per_s']:.0f}/s, ecjax/rejax {r['speedup_vs_rejax']:.2f}x",
+                      flush=True)
+        out["envs"][env] = rows
+        if a.backends:
+            out.setdefault("backends_64_envs_steps_per_s", {})[env] = backend_rates(env)
+            print(env, "backends (64 envs):", out["backends_64_envs_steps_per_s"][env], flush=True)
+    out["wall_s"] = time.perf_counter() - t0
+    out.update(provenance())
+    root = Path(a.out) / "bench_ddpg"
+    save_json(out, root / "benchmark.json")
+    plot(out, a, root / "scaling.png")
+    print(f"written to {root}/ in {out['wall_s']:.0f}s")
+
+
+def plot(out, a, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(out["envs"]), figsize=(5 * len(out["envs"]), 3.6), squeeze=False)
+    for ax, (env, rows) in zip(axes[0], out["envs"].items()):
+        n = [int(k) for k in rows if "ecjax_agent_steps_per_s" in rows[k]]
+        for key, label, style in (("ecjax_agent_steps_per_s", "ecjax DDPG end to end", "o-"),
+                                  ("update_alone_updates_per_s", "update alone (updates/s)", "s--"),
+                                  ("env_alone_steps_per_s", "env alone", "^--"),
+                                  ("rejax_agent_steps_per_s", "rejax TD3 as DDPG", "x-")):
+            ys = [rows[str(k)].get(key) for k in n]
+            if all(y is not None for y in ys):
+                ax.plot(n, ys, style, label=label)
+        pn = [int(k) for k in rows if "paper_expected_agent_steps_per_s" in rows[k]]
+        for c, style in (("standard", "d:"), ("expected", "v:")):
+            if pn:
+                ax.plot(pn, [rows[str(k)][f"paper_{c}_agent_steps_per_s"] for k in pn], style,
+                        label=f"ecjax {'DDPG' if c == 'standard' else 'Expected σ-DDPG'}, paper setting")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("agents (one env each, vmapped)")
+        ax.set_title(f"{env} ({a.backend}), {a.steps} steps per agent", fontsize=9)
+    axes[0, 0].set_ylabel("agent-env-steps per second")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()
