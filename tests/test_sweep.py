@@ -80,7 +80,8 @@ def test_same_seed_identical_different_seeds_differ():
 def test_static_axes_compile_once_per_value_and_keep_row_order():
     TRACED.clear()
     res = sweep(toy_run, ToyConfig(), grid(horizon=[3, 5], alpha=[0.1, 0.2], mode=["a", "b"]), seeds=2)
-    assert sorted(set(TRACED)) == [3, 5] and len(TRACED) == 4  # one trace per static combination
+    # traced twice per static combination: the memory estimate, then the one compiled call
+    assert sorted(set(TRACED)) == [3, 5] and len(TRACED) == 2 * 4
     frame = res.to_frame()
     assert list(frame["mode"][:4]) == ["a", "a", "b", "b"]
     assert np.all(frame["final"][frame["mode"] == "b"] > 50)
@@ -191,10 +192,10 @@ def test_split_axes_compile_once_per_value_and_agree_to_rounding():
     g = grid(alpha=[0.1, 0.2, 0.3], lr=[1.0, 2.0])
     TRACED.clear()
     whole = sweep(toy_run, cfg, g, seeds=3)
-    assert len(TRACED) == 1
+    assert len(TRACED) == 2  # the memory estimate, then the one compiled call
     TRACED.clear()
     split = sweep(toy_run, cfg, g, seeds=3, split_axes=("alpha",))
-    assert len(TRACED) == 3  # one compiled call per alpha
+    assert len(TRACED) == 2 * 3  # one compiled call per alpha
     for k in whole.metrics:
         # an unbatched alpha may compile to fused multiply-adds: an ulp, not more
         np.testing.assert_allclose(split.metrics[k], whole.metrics[k], rtol=1e-14, atol=1e-14)

@@ -284,8 +284,14 @@ def optimizers(cfg: DDPGConfig):
 
 
 def _reset(cfg: DDPGConfig, key, n=None):
-    st = control.strong(jax.vmap(cfg.env.reset)(jax.random.split(key, cfg.num_envs if n is None else n)))
-    return st.replace(obs=jnp.asarray(st.obs, jnp.float32), reward=jnp.asarray(st.reward, jnp.float32))
+    n = cfg.num_envs if n is None else n
+    st = control.strong(jax.vmap(cfg.env.reset)(jax.random.split(key, n)))
+    st = st.replace(obs=jnp.asarray(st.obs, jnp.float32), reward=jnp.asarray(st.reward, jnp.float32))
+    # Give reset states the dtypes step returns (Brax's reset metrics follow jax_enable_x64, its step's
+    # do not), so that loops carrying either type-check.
+    after = jax.eval_shape(lambda s: _step_envs(cfg, s, jnp.zeros(n, jnp.int32),
+                                                 jnp.zeros((n, cfg.action_size), jnp.float32))[0], st)
+    return jax.tree.map(lambda x, a: jnp.asarray(x, a.dtype), st, after)
 
 
 def init(cfg: DDPGConfig, key) -> TrainState:

@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ecjax.sweeps import memory
 from ecjax.sweeps.grid import Grid, as_grid, point_hash
 from ecjax.sweeps.result import SweepResult
 
@@ -125,6 +126,8 @@ def sweep(
     batch_size: int | None = None,
     split_axes: Sequence[str] = (),
     devices: int | str | Sequence[Any] | None = None,
+    memory_budget: int | float | str | None = None,
+    chunk_size: int | None = None,
 ) -> SweepResult:
     """Runs ``run(config', key)`` for every (grid point, seed) and returns one labelled table.
 
@@ -150,6 +153,15 @@ def sweep(
         every local device; an int: that many local devices; or a list of devices.  On a CPU,
         ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set before JAX starts) makes N
         host devices, one thread each.  Each device's block holds at least two agents.
+      memory_budget: bytes one compiled call may use (an int, or ``"8GiB"``, ``"500MB"``); default
+        half the memory available now.  Before compiling, one agent's memory is estimated from its
+        jaxpr (:mod:`ecjax.sweeps.memory`); agents that would not fit in one call run in chunks of
+        as many as fit, one after the other through the same compiled function.  A sweep whose
+        single agent does not fit is refused, with the estimate in the message.
+      chunk_size: at most this many agents per compiled call (default: as many as the budget allows).
+        Per-agent results never depend on the chunking for the tabular learners (bitwise); for the
+        deep learners they are bitwise for the same chunk size (XLA CPU may round differently
+        for different batch widths).
 
     Returns:
       A :class:`SweepResult` with one row per (grid point, seed), grid points in
@@ -171,6 +183,10 @@ def sweep(
         if n not in g.names:
             raise ValueError(f"argument 'split_axes' names '{n}', which is not a grid axis ({list(g.names)})")
     mesh = _mesh(devices)
+    budget = memory.parse_budget(memory_budget)
+    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer))
+                                   or chunk_size < 2):
+        raise ValueError(f"argument 'chunk_size' must be None or an integer >= 2; got {chunk_size!r}")
     validate(config, g)
 
     P, n_seeds = g.size, seeds_arr.size
@@ -197,6 +213,8 @@ def sweep(
 
     t0 = time.perf_counter()
     compile_s = run_s = 0.0
+    chunks = 0
+    plan: list[dict[str, int]] = []
     pieces: list[tuple[np.ndarray, Any]] = []
     for rows in groups.values():
         rows = np.asarray(rows)
@@ -210,22 +228,45 @@ def sweep(
                 c = _set(c, n, v)
             return run(c, key)
 
-        # Pad to >= 2 agents (and to a multiple of the slice) with copies of the last one.
         n = rows.size
-        bs = None if batch_size is None or batch_size >= n else batch_size
-        fn = jax.jit(_sharded(_batched(one, bs), mesh))
         D = 1 if mesh is None else mesh.size
-        per_device = max(2, -(-n // D)) if bs is None else -(-max(2, -(-n // D)) // bs) * bs
-        width = D * per_device
-        pad = np.concatenate([np.arange(n), np.full(width - n, n - 1)])
-        args = (cfg, jax.tree.map(lambda v: v[pad], batched), keys[rows][pad])
-        tc = time.perf_counter()
-        compiled = fn.lower(*args).compile()
-        compile_s += time.perf_counter() - tc
-        tr = time.perf_counter()
-        out = jax.block_until_ready(compiled(*args))
-        run_s += time.perf_counter() - tr
-        pieces.append((rows, jax.tree.map(lambda x: np.asarray(x)[:n], out)))
+        one_vals = jax.tree.map(lambda v: v[0], batched)
+        per_agent = memory.agent_bytes(one, cfg, one_vals, keys[rows[0]])
+        width, bs = _chunk_width(n, D, batch_size, chunk_size, per_agent, budget)
+
+        def chunk_args(start, width):
+            chunk = rows[start:start + width]
+            # Pad to the chunk width (>= 2 agents per device, a multiple of the slice) with copies of the last one.
+            pad = np.concatenate([np.arange(chunk.size), np.full(width - chunk.size, chunk.size - 1)])
+            return chunk, (cfg, jax.tree.map(lambda v: v[start:start + width][pad], batched), keys[chunk][pad])
+
+        def compile_for(width, bs):
+            nonlocal compile_s
+            tc = time.perf_counter()
+            compiled = jax.jit(_sharded(_batched(one, bs), mesh)).lower(*chunk_args(0, width)[1]).compile()
+            compile_s += time.perf_counter() - tc
+            return compiled, _xla_bytes(compiled)
+
+        compiled, xla_bytes = compile_for(width, bs)
+        for _ in range(3):
+            if xla_bytes is None or xla_bytes <= budget:
+                break
+            # XLA needs more than the estimate: replan from its own figure (5% margin), compile again.
+            measured = max(per_agent, int(1.05 * xla_bytes / width))
+            new_width, new_bs = _chunk_width(n, D, batch_size, chunk_size, measured, budget)
+            if new_width >= width:
+                break
+            width, bs = new_width, new_bs
+            compiled, xla_bytes = compile_for(width, bs)
+        for start in range(0, n, width):
+            chunk, args = chunk_args(start, width)
+            tr = time.perf_counter()
+            out = jax.block_until_ready(compiled(*args))
+            run_s += time.perf_counter() - tr
+            pieces.append((chunk, jax.tree.map(lambda x: np.asarray(x)[: chunk.size], out)))
+            chunks += 1
+        plan.append({"agents": int(n), "chunk_width": int(width), "agent_bytes_estimate": int(per_agent),
+                     "xla_agent_bytes": None if xla_bytes is None else int(-(-xla_bytes // width))})
 
     metrics = _assemble(pieces, N)
     return SweepResult(
@@ -235,10 +276,44 @@ def sweep(
         key_hash=row_hash,
         metrics=metrics,
         step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()},
-        timing={"compile_s": compile_s, "run_s": run_s, "wall_s": time.perf_counter() - t0},
+        timing={"compile_s": compile_s, "run_s": run_s, "wall_s": time.perf_counter() - t0, "chunks": chunks,
+                "memory_budget": budget, "calls": plan},
         name=name,
         axis_index={k: np.repeat(v, n_seeds) for k, v in g.indices().items()},
     )
+
+
+def _xla_bytes(compiled) -> int | None:
+    """What XLA allocates for a compiled call (arguments, outputs, temporaries), if it says."""
+    try:
+        m = compiled.memory_analysis()
+        return int(m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes)
+    except Exception:  # not every backend reports it
+        return None
+
+
+def _chunk_width(n: int, D: int, batch_size: int | None, chunk_size: int | None, per_agent: int,
+                 budget: int) -> tuple[int, int | None]:
+    """Agents per compiled call (a multiple of D, >= 2 per device, a multiple of the slice) and the slice."""
+    fit = budget // max(per_agent, 1)
+    smallest = 2 * D if batch_size is None else D * -(-2 // batch_size) * batch_size
+    if fit < smallest:
+        raise ValueError(
+            f"argument 'memory_budget': one agent needs about {memory.human(per_agent)} (estimated from its "
+            f"program), and a call holds at least {smallest} agent(s) ({D} device(s), >= 2 agents each); the "
+            f"budget is {memory.human(budget)}. Raise the budget or shrink the agent (e.g. its replay buffer).")
+    want = min(n, fit, chunk_size if chunk_size is not None else n)
+    per_device = max(2, -(-want // D))
+    bs = None if batch_size is None or batch_size >= per_device else batch_size
+    if bs is not None:
+        per_device = -(-per_device // bs) * bs
+    # Round down (not up) while over the budget or the requested chunk size.
+    limit = min(fit, chunk_size if chunk_size is not None else fit)
+    step = D * (bs or 1)
+    width = D * per_device
+    while width > max(limit, smallest) and width - step >= smallest:
+        width -= step
+    return width, bs
 
 
 def _mesh(devices) -> Any:

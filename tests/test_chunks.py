@@ -1,0 +1,114 @@
+"""Sweeps that do not fit one call: the memory estimate, the chunk plan, and results that do not depend on it."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ecjax.deep import ddpg
+from ecjax.envs.cliff import t_cliff_walking
+from ecjax.sweeps import axis, grid, memory, sweep
+from ecjax.sweeps.sweep import _chunk_width
+from ecjax.tabular.qlearning import qlearning_config, train
+
+from test_sweep import ToyConfig, toy_run
+
+
+def test_estimate_counts_the_replay_buffer_and_300_big_agents_are_chunked_on_24_gib():
+    # 300 σ-DDPG HalfCheetah agents with the paper's 1e6-transition buffers: ~190 MB of buffer each.
+    cfg = ddpg.ddpg_config("halfcheetah", num_steps=1_000_000, eval_every=100_000, buffer_size=1_000_000)
+    est = memory.agent_bytes(ddpg.train, cfg, jax.random.key(0))
+    row = (2 * cfg.obs_size + 2 * cfg.action_size + 1) * 4 + 1  # obs, next_obs, action, noise, reward; terminated
+    buffer = row * cfg.buffer_size
+    assert buffer <= est <= 4 * buffer, (est, buffer)
+    budget = 12 * 2**30  # half of this machine's 24 GiB
+    width, _ = _chunk_width(300, 1, None, None, est, budget)
+    assert 2 <= width < 300 and width * est <= budget
+    assert -(-300 // width) >= 2  # two or more chunks, one after the other
+
+
+def test_one_agent_over_the_budget_is_refused_with_the_estimate():
+    with pytest.raises(ValueError, match=r"argument 'memory_budget': one agent needs about .*B"):
+        sweep(toy_run, ToyConfig(), grid(alpha=[0.1, 0.2]), seeds=2, memory_budget=64)
+    for bad in ("lots", "-3GB", 0, -1, True, "GiB"):
+        with pytest.raises(ValueError, match="memory_budget"):
+            sweep(toy_run, ToyConfig(), grid(alpha=[0.1, 0.2]), seeds=2, memory_budget=bad)
+    for bad in (1, 0, 2.5, True):
+        with pytest.raises(ValueError, match="chunk_size"):
+            sweep(toy_run, ToyConfig(), grid(alpha=[0.1, 0.2]), seeds=2, chunk_size=bad)
+    assert memory.parse_budget("1.5GiB") == int(1.5 * 2**30) and memory.parse_budget("500MB") == 500 * 10**6
+
+
+def big_run(cfg, key):
+    # 200,000 float64 numbers carried through a loop: per-agent memory dominates XLA's fixed costs.
+    x0 = jax.random.normal(key, (200_000,)) * cfg.lr
+    x = jax.lax.fori_loop(0, 5, lambda i, x: jnp.sin(x) + cfg.alpha, x0)
+    return {"final": x.sum(), "head": x[:3]}
+
+
+def test_a_small_budget_chunks_the_sweep_and_changes_nothing():
+    cfg, g = ToyConfig(), grid(alpha=[0.1, 0.2, 0.3], lr=[1.0, 2.0])
+    whole = sweep(big_run, cfg, g, seeds=5)
+    assert whole.timing["chunks"] == 1
+    est = whole.timing["calls"][0]["agent_bytes_estimate"]
+    assert est >= 200_000 * 8
+    small = sweep(big_run, cfg, g, seeds=5, memory_budget=10 * est)
+    width = small.timing["calls"][0]["chunk_width"]
+    assert 2 <= width <= 10 and small.timing["chunks"] == -(-30 // width)
+    for k in whole.metrics:
+        np.testing.assert_array_equal(small.metrics[k], whole.metrics[k])
+
+
+def test_tabular_agents_are_bitwise_the_same_in_any_chunking():
+    mdp, layout = t_cliff_walking(dtype=np.float32)
+    maps = np.stack([np.full(mdp.num_states, 0.3), layout.prior_alpha()])
+    cfg = qlearning_config(mdp, lr=0.1, q_init=1.0, num_steps=1_000, eval_every=500, max_episodes=3)
+    g = grid(axis("alpha", maps, labels=["0.3", "prior"]), criterion=[0, 1, 2])
+    whole = sweep(train, cfg, g, seeds=50)
+    for chunk, bs in ((7, None), (64, 5), (299, None)):
+        part = sweep(train, cfg, g, seeds=50, chunk_size=chunk, batch_size=bs)
+        assert part.timing["chunks"] == -(-300 // part.timing["calls"][0]["chunk_width"])
+        for k in ("q", "q_alpha", "v_mix", "episode_returns"):
+            np.testing.assert_array_equal(part.metrics[k], whole.metrics[k], err_msg=f"{k}, chunk {chunk}")
+
+
+def test_deep_agents_are_bitwise_the_same_for_the_same_chunk_width():
+    cfg = ddpg.ddpg_config("quadratic_bandit", num_steps=400, eval_every=200, learning_starts=64, buffer_size=400,
+                           eval_steps=1, eval_envs=1, max_episode_steps=1)
+    a = sweep(ddpg.train, cfg, grid(sigma=[0.1, 0.3], criterion=[0, 1, 2]), seeds=1, chunk_size=4)
+    b = sweep(ddpg.train, cfg, grid(sigma=[0.1, 0.3], criterion=[0, 1, 2]), seeds=[0, 1], chunk_size=4)
+    assert a.timing["chunks"] == 2 and b.timing["chunks"] == 3
+    for k in a.metrics:
+        np.testing.assert_array_equal(b.select(seed=0).metrics[k], a.metrics[k], err_msg=k)
+
+
+def _xla_bytes(fn, *args) -> int:
+    m = jax.jit(fn).lower(*args).compile().memory_analysis()
+    return m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes
+
+
+def test_estimate_is_within_a_small_factor_of_what_xla_allocates():
+    key = jax.random.key(0)
+    deep = ddpg.ddpg_config("quadratic_bandit", num_steps=2_000, eval_every=1_000, learning_starts=100,
+                            buffer_size=500_000, eval_steps=1, eval_envs=1, max_episode_steps=1)
+    mdp, _ = t_cliff_walking()
+    tab = qlearning_config(mdp, alpha=0.1, lr=0.1, num_steps=2_000, eval_every=500, max_episodes=1_000)
+    for run, cfg in ((ddpg.train, deep), (train, tab)):
+        est, xla = memory.agent_bytes(run, cfg, key), _xla_bytes(run, cfg, key)
+        assert xla / 3 <= est <= 3 * xla, (run.__module__, est, xla)
+
+
+def test_a_chunk_xla_would_overfill_is_replanned_from_xla_figures(monkeypatch):
+    # An estimate ten times too low: the first compiled chunk overfills the budget by XLA's own
+    # figures, so the sweep shrinks the chunk, compiles once more, and gives the same rows.
+    cfg, g = ToyConfig(), grid(alpha=[0.1, 0.2, 0.3], lr=[1.0, 2.0])
+    whole = sweep(big_run, cfg, g, seeds=5)
+    est = whole.timing["calls"][0]["agent_bytes_estimate"]
+    budget = 12 * est
+    real = memory.agent_bytes
+    monkeypatch.setattr(memory, "agent_bytes", lambda *a: real(*a) // 10)
+    tight = sweep(big_run, cfg, g, seeds=5, memory_budget=budget)
+    call = tight.timing["calls"][0]
+    assert call["chunk_width"] < 30 and call["chunk_width"] * call["xla_agent_bytes"] <= budget
+    for k in whole.metrics:
+        np.testing.assert_array_equal(tight.metrics[k], whole.metrics[k])
