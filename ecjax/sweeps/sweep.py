@@ -25,6 +25,7 @@ agents of one call are run ``batch_size`` at a time inside the same jit
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from typing import Any, Callable, Mapping, Sequence
 
@@ -33,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ecjax.sweeps import memory
+from ecjax.sweeps.resume import ChunkStore, fingerprint
 from ecjax.sweeps.grid import Grid, as_grid, point_hash
 from ecjax.sweeps.result import SweepResult
 
@@ -128,6 +130,8 @@ def sweep(
     devices: int | str | Sequence[Any] | None = None,
     memory_budget: int | float | str | None = None,
     chunk_size: int | None = None,
+    resume: str | os.PathLike | None = None,
+    restart: bool = False,
 ) -> SweepResult:
     """Runs ``run(config', key)`` for every (grid point, seed) and returns one labelled table.
 
@@ -162,6 +166,10 @@ def sweep(
         Per-agent results never depend on the chunking for the tabular learners (bitwise); for the
         deep learners they are bitwise for the same chunk size (XLA CPU may round differently
         for different batch widths).
+      resume: a folder where each finished chunk is written atomically (:mod:`ecjax.sweeps.resume`);
+        re-running the same sweep after it was killed loads them and runs only the rest, and ends
+        with the rows of an uninterrupted run.  A different sweep (config, grid, seeds, settings or
+        package versions) is refused there unless ``restart=True``, which discards the old chunks.
 
     Returns:
       A :class:`SweepResult` with one row per (grid point, seed), grid points in
@@ -188,6 +196,11 @@ def sweep(
                                    or chunk_size < 2):
         raise ValueError(f"argument 'chunk_size' must be None or an integer >= 2; got {chunk_size!r}")
     validate(config, g)
+    store = None
+    if resume is not None:
+        settings = {"common_random_numbers": list(common_random_numbers), "split_axes": list(split_axes),
+                    "batch_size": batch_size, "chunk_size": chunk_size, "devices": 1 if mesh is None else mesh.size}
+        store = ChunkStore(resume, fingerprint(run, config, g.describe(), seeds_arr, settings), restart=restart)
 
     P, n_seeds = g.size, seeds_arr.size
     N = P * n_seeds
@@ -213,10 +226,10 @@ def sweep(
 
     t0 = time.perf_counter()
     compile_s = run_s = 0.0
-    chunks = 0
+    chunks = chunks_run = 0
     plan: list[dict[str, int]] = []
     pieces: list[tuple[np.ndarray, Any]] = []
-    for rows in groups.values():
+    for gi, rows in enumerate(groups.values()):
         rows = np.asarray(rows)
         cfg = config
         for n in static_names:
@@ -232,7 +245,12 @@ def sweep(
         D = 1 if mesh is None else mesh.size
         one_vals = jax.tree.map(lambda v: v[0], batched)
         per_agent = memory.agent_bytes(one, cfg, one_vals, keys[rows[0]])
-        width, bs = _chunk_width(n, D, batch_size, chunk_size, per_agent, budget)
+        stored = store.width(gi) if store is not None else None
+        if stored is not None:  # resuming: the chunk widths of the first run, so the rows match it
+            width = stored
+            bs = None if batch_size is None or batch_size >= width // D else batch_size
+        else:
+            width, bs = _chunk_width(n, D, batch_size, chunk_size, per_agent, budget)
 
         def chunk_args(start, width):
             chunk = rows[start:start + width]
@@ -247,23 +265,33 @@ def sweep(
             compile_s += time.perf_counter() - tc
             return compiled, _xla_bytes(compiled)
 
-        compiled, xla_bytes = compile_for(width, bs)
-        for _ in range(3):
-            if xla_bytes is None or xla_bytes <= budget:
-                break
-            # XLA needs more than the estimate: replan from its own figure (5% margin), compile again.
-            measured = max(per_agent, int(1.05 * xla_bytes / width))
-            new_width, new_bs = _chunk_width(n, D, batch_size, chunk_size, measured, budget)
-            if new_width >= width:
-                break
-            width, bs = new_width, new_bs
+        compiled = xla_bytes = None
+        if store is None or any(store.load(gi, s0, width) is None for s0 in range(0, n, width)):
             compiled, xla_bytes = compile_for(width, bs)
+            for _ in range(3 if stored is None else 0):
+                if xla_bytes is None or xla_bytes <= budget:
+                    break
+                # XLA needs more than the estimate: replan from its own figure (5% margin), compile again.
+                measured = max(per_agent, int(1.05 * xla_bytes / width))
+                new_width, new_bs = _chunk_width(n, D, batch_size, chunk_size, measured, budget)
+                if new_width >= width:
+                    break
+                width, bs = new_width, new_bs
+                compiled, xla_bytes = compile_for(width, bs)
+        if store is not None:
+            store.set_width(gi, width)
         for start in range(0, n, width):
             chunk, args = chunk_args(start, width)
-            tr = time.perf_counter()
-            out = jax.block_until_ready(compiled(*args))
-            run_s += time.perf_counter() - tr
-            pieces.append((chunk, jax.tree.map(lambda x: np.asarray(x)[: chunk.size], out)))
+            flat = store.load(gi, start, width) if store is not None else None
+            if flat is None:
+                tr = time.perf_counter()
+                out = jax.block_until_ready(compiled(*args))
+                run_s += time.perf_counter() - tr
+                flat = {k: v[: chunk.size] for k, v in _flatten(out).items()}
+                if store is not None:
+                    store.save(gi, start, width, flat)
+                chunks_run += 1
+            pieces.append((chunk, flat))
             chunks += 1
         plan.append({"agents": int(n), "chunk_width": int(width), "agent_bytes_estimate": int(per_agent),
                      "xla_agent_bytes": None if xla_bytes is None else int(-(-xla_bytes // width))})
@@ -277,6 +305,7 @@ def sweep(
         metrics=metrics,
         step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()},
         timing={"compile_s": compile_s, "run_s": run_s, "wall_s": time.perf_counter() - t0, "chunks": chunks,
+                "chunks_run": chunks_run,
                 "memory_budget": budget, "calls": plan},
         name=name,
         axis_index={k: np.repeat(v, n_seeds) for k, v in g.indices().items()},
