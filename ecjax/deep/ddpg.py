@@ -30,7 +30,7 @@ from flax import struct
 
 from ecjax import _checks
 from ecjax import criterion as crit
-from ecjax.deep import replay
+from ecjax.deep import health, replay
 from ecjax.envs import control
 
 
@@ -482,7 +482,9 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     episodes finished in the block; NaN if none), ``test_return`` (μ without noise), ``test_return_sigma
     [T/N, B]`` (μ with each σ' of ``test_sigmas``), ``critic_loss``, ``actor_loss`` (−objective) and
     ``q_mean`` (means over the block's updates; NaN before learning starts), ``episodes_terminated`` and
-    ``episodes_truncated``, ``test_episodes [T/N, 1+B]``, ``steps``.  :func:`train` returns the curves only.
+    ``episodes_truncated``, ``test_episodes [T/N, 1+B]``, ``steps``, ``first_bad_step`` (-1, or the
+    first env step whose losses, or the block's final parameters, were non-finite); and two scalars,
+    ``diverged`` and ``diverged_step`` (:mod:`ecjax.deep.health`).  :func:`train` returns the curves only.
     """
     k_init, k_run, k_eval = jax.random.split(key, 3)
     ts = init(cfg, k_init)
@@ -505,7 +507,9 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
         ts, losses = jax.lax.cond((u + 1) * unit >= cfg.learning_starts,
                                   lambda ts: update(cfg, ts, k_update),
                                   lambda ts: (ts, {"critic_loss": nan, "actor_loss": nan, "q_mean": nan}), ts)
-        return ts, {**stats, **losses}
+        updated = (u + 1) * unit >= cfg.learning_starts
+        ok = ~updated | (jnp.isfinite(losses["critic_loss"]) & jnp.isfinite(losses["actor_loss"]))
+        return ts, {**stats, **losses, "ok": ok, "step": (u + 1) * unit}
 
     def block(ts, b):
         ts, s = jax.lax.scan(unit_step, ts, b * units_per_block + jnp.arange(units_per_block))
@@ -520,9 +524,13 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
             "q_mean": mean_up(s["q_mean"]),
             "episodes_terminated": jnp.sum(s["terminated"]), "episodes_truncated": jnp.sum(s["truncated"]),
             "steps": (b + 1) * cfg.eval_every,
+            "first_bad_step": health.first_bad_step(
+                jnp.append(s["ok"], health.all_finite(ts.actor, ts.critic)),
+                jnp.append(s["step"], (b + 1) * cfg.eval_every)),
         }
 
-    return jax.lax.scan(block, ts, jnp.arange(n_blocks))
+    ts, curves = jax.lax.scan(block, ts, jnp.arange(n_blocks))
+    return ts, {**curves, **health.flags(curves["first_bad_step"])}
 
 
 def train(cfg: DDPGConfig, key: jax.Array) -> dict[str, jax.Array]:

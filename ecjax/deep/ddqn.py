@@ -31,7 +31,7 @@ from flax import struct
 
 from ecjax import _checks
 from ecjax import criterion as crit
-from ecjax.deep import replay
+from ecjax.deep import health, replay
 from ecjax.deep.networks import q_network
 from ecjax.envs import gym
 
@@ -317,7 +317,9 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     with α-greedy exploration; NaN if none), ``test_return`` (ε = ``eval_eps``), ``test_return_beta
     [T/N, B]`` (ε = each β), ``td_loss`` and ``q_mean`` (means over the block's updates; NaN before
     learning starts), ``episodes_terminated`` and ``episodes_truncated`` (training episodes ended by
-    the game and by the time limit), ``test_episodes [T/N, 1+B]``, and ``steps [T/N]``.
+    the game and by the time limit), ``test_episodes [T/N, 1+B]``, ``steps [T/N]`` and ``first_bad_step
+    [T/N]`` (-1, or the first env step whose loss, or the block's final parameters, were non-finite);
+    and two scalars, ``diverged`` and ``diverged_step`` (:mod:`ecjax.deep.health`).
     """
     net = network(cfg)
     k_init, k_run, k_eval = jax.random.split(key, 3)
@@ -344,7 +346,8 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
             lambda ts: update(cfg, net, ts, k_update, t),
             lambda ts: (ts, (nan, nan)),
             ts)
-        return ts, {**stats, "loss": loss, "q_mean": q_mean}
+        ok = (t < cfg.learning_starts) | jnp.isfinite(loss)
+        return ts, {**stats, "loss": loss, "q_mean": q_mean, "ok": ok, "step": t}
 
     def block(ts, b):
         ts, s = jax.lax.scan(unit_step, ts, b * units_per_block + jnp.arange(units_per_block))
@@ -362,10 +365,13 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
             "episodes_terminated": jnp.sum(s["terminated"]),
             "episodes_truncated": jnp.sum(s["truncated"]),
             "steps": (b + 1) * cfg.eval_every,
+            "first_bad_step": health.first_bad_step(jnp.append(s["ok"], health.all_finite(ts.params)),
+                                                    jnp.append(s["step"], (b + 1) * cfg.eval_every)),
         }
         return ts, out
 
-    return jax.lax.scan(block, ts, jnp.arange(n_blocks))
+    ts, curves = jax.lax.scan(block, ts, jnp.arange(n_blocks))
+    return ts, {**curves, **health.flags(curves["first_bad_step"])}
 
 
 def train(cfg: DDQNConfig, key: jax.Array) -> dict[str, jax.Array]:
