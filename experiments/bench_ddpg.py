@@ -14,17 +14,23 @@ At 1, 10, 100 and 300 agents (one env each, vmapped), for the same number of env
 5. each Brax backend's env stepping alone, 64 batched envs, random actions (the default backend's case).
 
 The shared setting: 64-64 ReLU actor and critic without layer norm, observation normalisation,
-batch 64, buffer 10,000, 500 uniform-action warm-up steps, then one gradient step per env step, τ 0.01,
+batch 64, buffer 10,000, 250 uniform-action warm-up steps, then one gradient step per env step, τ 0.01,
 Gaussian noise 0.2, Adam 1e-3 for both nets, no critic L2.  Brax ``spring`` backend.  Writes
-``results/bench_ddpg/benchmark.json`` and ``scaling.png``.
+``results/bench_ddpg/benchmark.json`` and ``scaling.png`` (``--name`` picks the sub-folder).
 
     python experiments/bench_ddpg.py --rejax-python .venv-rejax/bin/python
+    # what results/bench_ddpg/ holds: one env per core, both libraries pinned alike
+    taskset -c 0 python experiments/bench_ddpg.py --envs inverted_pendulum --name bench_ddpg/inverted_pendulum \
+        --rejax-python .venv-rejax/bin/python &
+    taskset -c 1 python experiments/bench_ddpg.py --envs halfcheetah --name bench_ddpg/halfcheetah \
+        --rejax-python .venv-rejax/bin/python
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import time
 from pathlib import Path
@@ -133,13 +139,14 @@ def main(argv=None):
     p.add_argument("--backend", default="spring")
     p.add_argument("--agents", type=int, nargs="+", default=[1, 10, 100, 300])
     p.add_argument("--paper-agents", type=int, nargs="*", default=[10, 100])
-    p.add_argument("--steps", type=int, default=1_500, help="env steps per agent")
-    p.add_argument("--learning-starts", type=int, default=500)
+    p.add_argument("--steps", type=int, default=1_000, help="env steps per agent")
+    p.add_argument("--learning-starts", type=int, default=250)
     p.add_argument("--buffer-size", type=int, default=10_000)
     p.add_argument("--rejax-python", default=None, help="python of a virtual environment with rejax 0.1.3 and brax")
     p.add_argument("--backends", action=argparse.BooleanOptionalAction, default=True,
                    help="also time every Brax backend's env stepping (64 envs, random actions)")
     p.add_argument("--out", default="results")
+    p.add_argument("--name", default="bench_ddpg", help="results sub-folder (may be nested, e.g. bench_ddpg/hc)")
     a = p.parse_args(argv)
     for e in a.envs:
         if e not in control.BRAX:
@@ -191,8 +198,9 @@ def main(argv=None):
             out.setdefault("backends_64_envs_steps_per_s", {})[env] = backend_rates(env)
             print(env, "backends (64 envs):", out["backends_64_envs_steps_per_s"][env], flush=True)
     out["wall_s"] = time.perf_counter() - t0
+    out["cpu_affinity"] = sorted(os.sched_getaffinity(0))
     out.update(provenance())
-    root = Path(a.out) / "bench_ddpg"
+    root = Path(a.out) / a.name
     save_json(out, root / "benchmark.json")
     plot(out, a, root / "scaling.png")
     print(f"written to {root}/ in {out['wall_s']:.0f}s")

@@ -5,7 +5,7 @@ Runs in its own virtual environment (rejax 0.1.3 needs gymnax < 1.0, ecjax pins 
     python3 -m venv .venv-rejax
     .venv-rejax/bin/pip install rejax==0.1.3 'gymnax<1.0' jax==0.10.2 jaxlib==0.10.2 six \
         brax==0.14.2 mujoco==4.0.1 mujoco-mjx==3.17.0
-    .venv-rejax/bin/python experiments/bench_ddpg_rejax.py --env inverted_pendulum --agents 1 10 --steps 1500
+    .venv-rejax/bin/python experiments/bench_ddpg_rejax.py --env inverted_pendulum --agents 1 10 --steps 1000
 
 Prints one JSON object: agent-env-steps per second (and compile seconds) at each agent count.
 "DDPG" in rejax's TD3: ``policy_delay=1``, ``target_noise=0``, ``target_noise_clip=0``; its twin
@@ -32,8 +32,8 @@ def main(argv=None):
     p.add_argument("--env", default="inverted_pendulum")
     p.add_argument("--backend", default="spring")
     p.add_argument("--agents", type=int, nargs="+", default=[1, 10, 100, 300])
-    p.add_argument("--steps", type=int, default=1_500)
-    p.add_argument("--learning-starts", type=int, default=500)
+    p.add_argument("--steps", type=int, default=1_000)
+    p.add_argument("--learning-starts", type=int, default=250)
     p.add_argument("--buffer-size", type=int, default=10_000)
     a = p.parse_args(argv)
     if a.steps <= a.learning_starts or min(a.agents) < 1:

@@ -48,7 +48,7 @@ from ecjax.sweeps.store import save_json  # noqa: E402
 LABELS = {crit.STANDARD: "DDPG", crit.EXPECTED: "Expected σ-DDPG", crit.SURROGATE: "Surrogate σ-DDPG"}
 COLORS = {crit.STANDARD: "tab:gray", crit.EXPECTED: "tab:blue", crit.SURROGATE: "tab:orange"}
 # Per-env defaults sized to the CPU: (env steps per agent, eval_every, eval envs per noise level)
-DEFAULTS = {"inverted_pendulum": (60_000, 5_000, 4), "halfcheetah": (150_000, 10_000, 2),
+DEFAULTS = {"inverted_pendulum": (30_000, 3_000, 4), "halfcheetah": (150_000, 10_000, 2),
             "hopper": (100_000, 10_000, 2), "walker2d": (100_000, 10_000, 2), "ant": (100_000, 10_000, 2),
             "humanoid": (100_000, 10_000, 2)}
 TEST_FRACTIONS = (0.25, 0.5, 0.75)  # σ' / σ
@@ -63,10 +63,13 @@ def parse_args(argv=None):
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--steps", type=int, default=None, help="env steps per agent (default: per env, see DEFAULTS)")
     p.add_argument("--eval-every", type=int, default=None)
-    p.add_argument("--backend", default=None, help=f"one of {list(control.BACKENDS)} (default {control.DEFAULT_BACKEND})")
+    p.add_argument("--backend", default=None, help=f"one of {list(control.BACKENDS)} (default: per env, "
+                   f"{control.ENV_BACKENDS} and {control.DEFAULT_BACKEND} otherwise)")
     p.add_argument("--buffer-size", type=int, default=100_000)
     p.add_argument("--final-points", type=int, default=3, help="evaluations averaged for the final score")
     p.add_argument("--parallel", action=argparse.BooleanOptionalAction, default=(os.cpu_count() or 1) >= 2)
+    p.add_argument("--devices", default=None, help="shard each sweep's agents over local devices ('all' or a count); "
+                   "on a CPU set XLA_FLAGS=--xla_force_host_platform_device_count=N first")
     add_output_arguments(p, "mujoco_ddpg")
     a = p.parse_args(argv)
     for e in a.envs + a.grid_envs:
@@ -88,6 +91,11 @@ def parse_args(argv=None):
             p.error(f"argument --final-points must lie in [1, steps / eval_every]; got {a.final_points} for {e}")
         if a.buffer_size < 64:
             p.error(f"argument --buffer-size must be >= the batch (64); got {a.buffer_size}")
+    if a.devices is not None and a.devices != "all":
+        try:
+            a.devices = int(a.devices)
+        except ValueError:
+            p.error(f"argument --devices must be 'all' or a count; got {a.devices!r}")
     check_output_arguments(p, a)
     return a
 
@@ -127,35 +135,77 @@ def run_env(a, env: str) -> dict:
     t0 = time.perf_counter()
     steps, every = env_schedule(a, env)
     sigmas = a.sigmas if env in a.grid_envs else [TABLE_SIGMA]
-    cfg = ddpg.ddpg_config(env, sigma=sigmas[0], backend=a.backend, num_steps=steps, eval_every=every,
+    backend = a.backend or control.default_backend(env)
+    cfg = ddpg.ddpg_config(env, sigma=sigmas[0], backend=backend, num_steps=steps, eval_every=every,
                            buffer_size=min(a.buffer_size, steps), eval_envs=DEFAULTS[env][2], eval_steps=1_000,
                            max_episode_steps=1_000, test_sigmas=[f * sigmas[0] for f in TEST_FRACTIONS])
     g = grid(zipped(sigma=sigmas, test_sigmas=[[f * s for f in TEST_FRACTIONS] for s in sigmas]), criterion=[0, 1, 2])
     x = np.arange(every, steps + 1, every)
     curve_keys = ("train_return", "test_return", "test_return_sigma", "critic_loss", "actor_loss", "q_mean",
-                  "episodes_terminated", "episodes_truncated", "test_episodes")
+                  "episodes_terminated", "episodes_truncated", "test_episodes", "first_bad_step")
     res = sweep(ddpg.train, cfg, g, seeds=a.seeds, name=f"{a.name}/{env}", split_axes=("criterion",),
-                step_axes={k: x for k in curve_keys})
+                step_axes={k: x for k in curve_keys}, devices=a.devices)
     rate = len(res) * steps / res.timing["run_s"]
-    print(f"{env}: {len(res)} agents × {steps} steps: compile {res.timing['compile_s']:.0f}s, run "
+    print(f"{env} ({backend}): {len(res)} agents × {steps} steps: compile {res.timing['compile_s']:.0f}s, run "
           f"{res.timing['run_s']:.0f}s ({rate:.0f} agent-steps/s)", flush=True)
-    k = a.final_points
+    final, bands = summarize(res.to_frame(), sigmas, a.final_points)
+    fig = env_figure(env, x, bands)
+    wall = time.perf_counter() - t0
+    save(res, env, config=cfg, root=Path(a.out) / a.name, figure=fig,
+         extra={"experiment": "mujoco_ddpg", "env": env, "backend": backend, "final": final, "env_wall_s": wall,
+                "agent_steps_per_s": rate, "final_points": a.final_points})
+    plt.close(fig)
+    return {"env": env, "backend": backend, "steps": steps, "eval_every": every, "agents": len(res), "sigmas": sigmas,
+            "final": final, "bands": bands, "x": x.tolist(), "timing": res.timing, "agent_steps_per_s": rate,
+            "wall_s": wall}
+
+
+def load_env(root: Path, env: str, final_points: int) -> dict:
+    """The summary of an env run earlier (its saved table and metadata), for the combined figure and table."""
+    from ecjax.sweeps import load
+
+    table, meta = load(root / env)
+    sigmas = sorted({float(np.float32(v)) for v in table["sigma"]})
+    sigmas = [round(v, 6) for v in sigmas]
+    final, bands = summarize(table, sigmas, meta.get("final_points", final_points))
+    x = np.asarray(meta["step_axes"]["test_return"])
+    # (runs saved before the backend was recorded used the default, spring)
+    return {"env": env, "backend": meta.get("backend", control.DEFAULT_BACKEND),
+            "steps": int(x[-1]), "eval_every": int(x[0]), "agents": int(meta["rows"]), "sigmas": sigmas,
+            "final": final, "bands": bands, "x": x.tolist(), "timing": meta["timing"],
+            "agent_steps_per_s": meta.get("agent_steps_per_s"), "git": meta.get("git"), "loaded_from_disk": True}
+
+
+def _rows(frame, key, sigma, c):
+    m = (np.isclose(frame["sigma"].to_numpy(np.float64), sigma, atol=1e-6)) & (frame["criterion"].to_numpy() == c)
+    # curves come back from parquet as (object) arrays of arrays: through lists to a float array
+    return np.stack([np.asarray(v.tolist() if hasattr(v, "tolist") else v, np.float64) for v in frame[key][m]])
+
+
+def summarize(frame, sigmas, k: int):
+    """Final scores (mean ± 90% CI over seeds of the last ``k`` evaluations) and learning-curve bands."""
     final, bands = {}, {}
     for s in sigmas:
         for c in (0, 1, 2):
-            r = res.select(sigma=np.float32(s), criterion=c)
-            train, test, low = r.metrics["train_return"], r.metrics["test_return"], r.metrics["test_return_sigma"]
+            train, test, low = (_rows(frame, key, s, c) for key in ("train_return", "test_return", "test_return_sigma"))
             final[f"sigma={s:g}/{crit.NAMES[c]}"] = {
                 "train": ci90(np.nanmean(train[:, -k:], 1)),
                 "test": ci90(np.nanmean(test[:, -k:], 1)),
                 **{f"test_sigma'={f:g}σ": ci90(np.nanmean(low[:, -k:, i], 1)) for i, f in enumerate(TEST_FRACTIONS)},
                 # the no-improvement proposition, for learned agents: does acting greedily beat training?
                 "test_beats_train": float(np.mean(np.nanmean(test[:, -k:], 1) >= np.nanmean(train[:, -k:], 1))),
-                "episodes_terminated": int(r.metrics["episodes_terminated"].sum()),
-                "episodes_truncated": int(r.metrics["episodes_truncated"].sum()),
+                "episodes_terminated": int(_rows(frame, "episodes_terminated", s, c).sum()),
+                "episodes_truncated": int(_rows(frame, "episodes_truncated", s, c).sum()),
+                "diverged": int(np.sum(frame["diverged"].to_numpy()[
+                    np.isclose(frame["sigma"].to_numpy(np.float64), s, atol=1e-6) & (frame["criterion"].to_numpy() == c)]))
+                if "diverged" in frame else None,
             }
-            bands[f"sigma={s:g}/{crit.NAMES[c]}"] = {key: [v.tolist() for v in band(r.metrics[key])]
-                                                      for key in ("train_return", "test_return")}
+            bands[f"sigma={s:g}/{crit.NAMES[c]}"] = {key: [v.tolist() for v in band(arr)]
+                                                      for key, arr in (("train_return", train), ("test_return", test))}
+    return final, bands
+
+
+def env_figure(env, x, bands):
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     for c in (0, 1, 2):
         for ax, key in zip(axes, ("train_return", "test_return")):
@@ -165,14 +215,7 @@ def run_env(a, env: str) -> dict:
             ax.set_title(f"{env}, σ = {TABLE_SIGMA}: {'train' if key == 'train_return' else 'test'} return", fontsize=9)
             ax.set_xlabel("env steps")
     axes[0].legend(fontsize=7)
-    wall = time.perf_counter() - t0
-    out = {"env": env, "backend": a.backend or control.DEFAULT_BACKEND, "steps": steps, "eval_every": every,
-           "agents": len(res), "sigmas": sigmas, "final": final, "bands": bands, "x": x.tolist(),
-           "timing": res.timing, "agent_steps_per_s": rate, "wall_s": wall}
-    save(res, env, config=cfg, root=Path(a.out) / a.name, figure=fig,
-         extra={"experiment": "mujoco_ddpg", "env": env, "final": final, "env_wall_s": wall})
-    plt.close(fig)
-    return out
+    return fig
 
 
 def main(argv=None) -> Path:
@@ -188,6 +231,10 @@ def main(argv=None) -> Path:
     else:
         results = [run_env(a, e) for e in a.envs]
     by_env = {r["env"]: r for r in results}
+    # Envs run earlier into the same folder (e.g. a long run kept while another env is redone) join the table.
+    for e in control.BRAX:
+        if e not in by_env and (root / e / "table.parquet").exists():
+            by_env[e] = load_env(root, e, a.final_points)
     summary = {"settings": vars(a), "envs": {e: {k: v for k, v in r.items() if k != "bands"} for e, r in by_env.items()},
                "script_wall_s": time.perf_counter() - t0}
     save_json(summary, root / "summary.json")

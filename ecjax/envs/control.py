@@ -9,7 +9,8 @@ treated the limit as a terminal state).
 
 Brax backends: ``spring`` is the default here, the fastest on a CPU (HalfCheetah
 with 64 envs: about 14,000 steps/s on ``spring``, 4,600 on ``positional``, 1,500 on
-``mjx``); ``backend="mjx"`` gives MuJoCo's own dynamics.
+``mjx``), except where its physics fails the task (:data:`ENV_BACKENDS`: InvertedPendulum
+runs on ``generalized``); ``backend="mjx"`` gives MuJoCo's own dynamics.
 """
 
 from __future__ import annotations
@@ -25,6 +26,15 @@ BACKENDS = ("spring", "positional", "generalized", "mjx")
 TOY = ("quadratic_bandit", "linear_quadratic")
 NAMES = BRAX + TOY
 DEFAULT_BACKEND = "spring"
+# Per-env defaults where spring's physics fails the task: on spring, DDPG's InvertedPendulum never
+# balanced (test return about 100 of 1,000 after 60,000 steps, every σ and criterion), on generalized it
+# reaches 1,000 within 20,000 steps (results/mujoco_ddpg/).  generalized runs it at about 40% of spring's speed.
+ENV_BACKENDS = {"inverted_pendulum": "generalized"}
+
+
+def default_backend(name: str) -> str:
+    """The backend ``make`` uses for ``name`` when none is given."""
+    return ENV_BACKENDS.get(name, DEFAULT_BACKEND)
 
 
 @struct.dataclass
@@ -101,14 +111,14 @@ class LinearQuadratic:
 
 
 def make(name: str, backend: str | None = None, **kwargs):
-    """A task of :data:`NAMES`; Brax tasks take ``backend`` (default ``spring``) and Brax's own kwargs."""
+    """A task of :data:`NAMES`; Brax tasks take ``backend`` (default :func:`default_backend`) and Brax's kwargs."""
     if not isinstance(name, str) or name not in NAMES:
         raise ValueError(f"argument 'env' must be one of {list(NAMES)}; got {name!r}")
     if name in TOY:
         if backend is not None:
             raise ValueError(f"argument 'backend' applies to Brax tasks only; {name!r} has none")
         return QuadraticBandit(**kwargs) if name == "quadratic_bandit" else LinearQuadratic(**kwargs)
-    backend = DEFAULT_BACKEND if backend is None else backend
+    backend = default_backend(name) if backend is None else backend
     if backend not in BACKENDS:
         raise ValueError(f"argument 'backend' must be one of {list(BACKENDS)}; got {backend!r}")
     from brax import envs  # imported here: the rest of ecjax does not need Brax
