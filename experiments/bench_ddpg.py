@@ -15,7 +15,8 @@ At 1, 10, 100 and 300 agents (one env each, vmapped), for the same number of env
 
 The shared setting: 64-64 ReLU actor and critic without layer norm, observation normalisation,
 batch 64, buffer 10,000, 250 uniform-action warm-up steps, then one gradient step per env step, τ 0.01,
-Gaussian noise 0.2, Adam 1e-3 for both nets, no critic L2.  Brax ``spring`` backend.  Writes
+Gaussian noise 0.2, Adam 1e-3 for both nets, no critic L2.  Each env's default Brax backend
+(``generalized`` for InvertedPendulum, ``spring`` otherwise; ``--backend`` for another).  Writes
 ``results/bench_ddpg/benchmark.json`` and ``scaling.png`` (``--name`` picks the sub-folder).
 
     python experiments/bench_ddpg.py --rejax-python .venv-rejax/bin/python
@@ -136,7 +137,7 @@ def rejax_rates(python: str, env: str, backend: str, agents, steps, learning_sta
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=["inverted_pendulum", "halfcheetah"])
-    p.add_argument("--backend", default="spring")
+    p.add_argument("--backend", default=None, help="Brax backend (default: the env's default, see ecjax.envs.control)")
     p.add_argument("--agents", type=int, nargs="+", default=[1, 10, 100, 300])
     p.add_argument("--paper-agents", type=int, nargs="*", default=[10, 100])
     p.add_argument("--steps", type=int, default=1_000, help="env steps per agent")
@@ -151,7 +152,7 @@ def main(argv=None):
     for e in a.envs:
         if e not in control.BRAX:
             p.error(f"argument --envs: {e!r} is not one of {list(control.BRAX)}")
-    if a.backend not in control.BACKENDS:
+    if a.backend is not None and a.backend not in control.BACKENDS:
         p.error(f"argument --backend must be one of {list(control.BACKENDS)}; got {a.backend!r}")
     if a.steps <= a.learning_starts or a.learning_starts < 64:
         p.error(f"arguments --steps and --learning-starts: need steps > learning_starts >= 64; got {a.steps}, "
@@ -166,7 +167,8 @@ def main(argv=None):
     t0 = time.perf_counter()
     out = {"settings": vars(a), "envs": {}}
     for env in a.envs:
-        shared, paper = configs(env, a.backend, a.steps, a.learning_starts, a.buffer_size)
+        backend = a.backend or control.default_backend(env)
+        shared, paper = configs(env, backend, a.steps, a.learning_starts, a.buffer_size)
         rows = {}
         for n in a.agents:
             e2e, comp = end_to_end(shared, n)
@@ -184,7 +186,7 @@ def main(argv=None):
                 rows.setdefault(str(n), {})[f"paper_{c}_agent_steps_per_s"] = n * a.steps / e2e
                 print(env, n, c, f"{n * a.steps / e2e:.0f} agent-steps/s (paper setting)", flush=True)
         if a.rejax_python:
-            rj = rejax_rates(a.rejax_python, env, a.backend, a.agents, a.steps, a.learning_starts, a.buffer_size)
+            rj = rejax_rates(a.rejax_python, env, backend, a.agents, a.steps, a.learning_starts, a.buffer_size)
             out.setdefault("rejax_versions", rj["versions"])
             for n in a.agents:
                 r = rows[str(n)]
@@ -194,6 +196,7 @@ def main(argv=None):
                 print(env, n, f"rejax {r['rejax_agent_steps_per_s']:.0f}/s, ecjax/rejax {r['speedup_vs_rejax']:.2f}x",
                       flush=True)
         out["envs"][env] = rows
+        out.setdefault("backend", {})[env] = backend
         if a.backends:
             out.setdefault("backends_64_envs_steps_per_s", {})[env] = backend_rates(env)
             print(env, "backends (64 envs):", out["backends_64_envs_steps_per_s"][env], flush=True)
@@ -230,7 +233,7 @@ def plot(out, a, path):
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("agents (one env each, vmapped)")
-        ax.set_title(f"{env} ({a.backend}), {a.steps} steps per agent", fontsize=9)
+        ax.set_title(f"{env} ({out['backend'][env]}), {a.steps} steps per agent", fontsize=9)
     axes[0, 0].set_ylabel("agent-env-steps per second")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
