@@ -83,7 +83,10 @@ def parts(cfg, n: int) -> dict[str, float]:
             st, t, *_ = ddpg._step_envs(cfg, st, t, a)
             return (st, t), st.reward.sum()
 
-        return jax.lax.scan(body, (ts.env_state, ts.t_episode), jax.random.split(key, T))[1].sum()
+        (st, _), r = jax.lax.scan(body, (ts.env_state, ts.t_episode), jax.random.split(key, T))
+        # The final state joins the output: InvertedPendulum's reward is a constant 1, and XLA would
+        # otherwise drop the physics from the loop as dead code.
+        return r.sum() + st.obs.sum()
 
     n_updates = T - cfg.learning_starts
 
@@ -120,7 +123,8 @@ def backend_rates(env: str, n_envs: int = 64, steps: int = 500) -> dict[str, flo
                 st = control.strong(jax.vmap(task.step)(st, a))
                 return st, st.reward.sum()
 
-            return jax.lax.scan(body, st, jax.random.split(key, steps))[1].sum()
+            st, r = jax.lax.scan(body, st, jax.random.split(key, steps))
+            return r.sum() + st.obs.sum()  # the final state too, or XLA may drop constant-reward physics
 
         rates[backend] = n_envs * steps / timed(run, jax.random.key(0))[0]
     return rates

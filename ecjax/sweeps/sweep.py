@@ -132,6 +132,8 @@ def sweep(
     chunk_size: int | None = None,
     resume: str | os.PathLike | None = None,
     restart: bool = False,
+    progress: bool = False,
+    pad_to: int | None = None,
 ) -> SweepResult:
     """Runs ``run(config', key)`` for every (grid point, seed) and returns one labelled table.
 
@@ -170,6 +172,10 @@ def sweep(
         re-running the same sweep after it was killed loads them and runs only the rest, and ends
         with the rows of an uninterrupted run.  A different sweep (config, grid, seeds, settings or
         package versions) is refused there unless ``restart=True``, which discards the old chunks.
+      progress: a progress bar over the chunks (agents done, agents per second, ETA).
+      pad_to: run every compiled call at exactly this width, padding with copies of the last agent:
+        an agent re-run alone at its original chunk width runs the same program, so it matches its
+        row bitwise for the deep learners too (``ecjax rerun``).
 
     Returns:
       A :class:`SweepResult` with one row per (grid point, seed), grid points in
@@ -195,6 +201,10 @@ def sweep(
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer))
                                    or chunk_size < 2):
         raise ValueError(f"argument 'chunk_size' must be None or an integer >= 2; got {chunk_size!r}")
+    if pad_to is not None and (isinstance(pad_to, bool) or not isinstance(pad_to, (int, np.integer)) or pad_to < 2
+                               or pad_to % (1 if mesh is None else mesh.size)):
+        raise ValueError(f"argument 'pad_to' must be None or an integer >= 2 and a multiple of the device count; "
+                         f"got {pad_to!r}")
     validate(config, g)
     store = None
     if resume is not None:
@@ -229,6 +239,11 @@ def sweep(
     chunks = chunks_run = 0
     plan: list[dict[str, int]] = []
     pieces: list[tuple[np.ndarray, Any]] = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=N, unit="agent", desc=name or "sweep", smoothing=0.0)
     for gi, rows in enumerate(groups.values()):
         rows = np.asarray(rows)
         cfg = config
@@ -246,7 +261,8 @@ def sweep(
         one_vals = jax.tree.map(lambda v: v[0], batched)
         per_agent = memory.agent_bytes(one, cfg, one_vals, keys[rows[0]])
         stored = store.width(gi) if store is not None else None
-        if stored is not None:  # resuming: the chunk widths of the first run, so the rows match it
+        stored = pad_to if pad_to is not None else stored
+        if stored is not None:  # resuming (the first run's widths) or padding to a given width
             width = stored
             bs = None if batch_size is None or batch_size >= width // D else batch_size
         else:
@@ -293,9 +309,13 @@ def sweep(
                 chunks_run += 1
             pieces.append((chunk, flat))
             chunks += 1
+            if bar is not None:
+                bar.update(chunk.size)
         plan.append({"agents": int(n), "chunk_width": int(width), "agent_bytes_estimate": int(per_agent),
                      "xla_agent_bytes": None if xla_bytes is None else int(-(-xla_bytes // width))})
 
+    if bar is not None:
+        bar.close()
     metrics = _assemble(pieces, N)
     return SweepResult(
         grid=g,

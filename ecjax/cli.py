@@ -1,0 +1,342 @@
+"""The ``ecjax`` command: run a sweep from the shell, summarise it, plot it, and re-run one of its rows.
+
+    ecjax sweep cliff-qlearning --grid alpha=0:0.5:11 --grid criterion=0,1,2 --seeds 100 --name my_sweep
+    ecjax sweep ddpg --config study.toml --devices all --budget 8GiB
+    ecjax show results/my_sweep             # mean and 90% CI per grid point
+    ecjax plot results/my_sweep             # curves per grid point -> results/my_sweep/plot.png
+    ecjax rerun results/my_sweep --row 17   # that agent alone, checked against its row
+
+A config file is TOML (read with ``tomllib``, so nothing in it is executed)::
+
+    experiment = "ddpg"
+    seeds = 5
+    [config]            # keyword arguments of the experiment's config builder
+    env = "inverted_pendulum"
+    num_steps = 30000
+    [grid]              # one axis per key: a list, or "start:stop:count" (inclusive linspace)
+    sigma = "0:0.5:6"
+    criterion = [0, 1, 2]
+
+Command-line ``--set key=value`` and ``--grid`` entries override the file's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+
+# ------------------------------------------------------------------------------------------ registry
+def _cliff_qlearning(settings: dict[str, Any]):
+    from ecjax.envs.cliff import t_cliff_walking
+    from ecjax.tabular import qlearning
+
+    kw = dict(settings)
+    mdp, _ = t_cliff_walking(gamma=float(kw.pop("gamma", 0.99)))
+    return qlearning.train, qlearning.qlearning_config(mdp, **kw)
+
+
+def _ddqn(settings: dict[str, Any]):
+    from ecjax.deep import ddqn
+
+    kw = dict(settings)
+    if "env" not in kw:
+        raise ValueError("experiment 'ddqn' needs config key 'env' (e.g. --set env=Breakout-MinAtar)")
+    return ddqn.train, ddqn.ddqn_config(kw.pop("env"), **kw)
+
+
+def _ddpg(settings: dict[str, Any]):
+    from ecjax.deep import ddpg
+
+    kw = dict(settings)
+    if "env" not in kw:
+        raise ValueError("experiment 'ddpg' needs config key 'env' (e.g. --set env=inverted_pendulum)")
+    return ddpg.train, ddpg.ddpg_config(kw.pop("env"), **kw)
+
+
+EXPERIMENTS: dict[str, Callable[[dict[str, Any]], tuple[Callable, Any]]] = {
+    "cliff-qlearning": _cliff_qlearning,   # tabular Q / Expected / Surrogate α-Q-learning on T-Cliff-Walking
+    "ddqn": _ddqn,                         # α-DDQN on a gymnax env (MinAtar, classic control, T-Cliff one-hot)
+    "ddpg": _ddpg,                         # σ-DDPG on a Brax task or a toy task
+}
+
+
+# ------------------------------------------------------------------------------------------- parsing
+def _value(text: str) -> Any:
+    """A command-line value: JSON if it parses (numbers, lists, true/false), else the string itself."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_axis(name: str, spec: Any) -> list:
+    """``"a:b:n"`` -> n points from a to b inclusive; ``"1,2,3"`` or a list -> those values."""
+    if isinstance(spec, str) and spec.count(":") == 2:
+        try:
+            a, b, n = spec.split(":")
+            a, b, n = float(a), float(b), int(n)
+        except ValueError:
+            raise ValueError(f"grid axis '{name}': '{spec}' is not start:stop:count") from None
+        if n < 1:
+            raise ValueError(f"grid axis '{name}': count must be >= 1; got {n}")
+        return np.linspace(a, b, n).tolist()
+    if isinstance(spec, str):
+        return [_value(v) for v in spec.split(",") if v != ""]
+    if isinstance(spec, (list, tuple)):
+        return list(spec)
+    return [spec]
+
+
+def _key_value(text: str, what: str) -> tuple[str, str]:
+    if "=" not in text or text.startswith("="):
+        raise ValueError(f"argument {what}: expected NAME=VALUE; got {text!r}")
+    k, v = text.split("=", 1)
+    return k.strip(), v
+
+
+def resolve(args) -> dict[str, Any]:
+    """The sweep's spec from the config file and the command line: experiment, settings, grid, seeds."""
+    spec: dict[str, Any] = {}
+    if args.config:
+        path = Path(args.config)
+        if not path.is_file():
+            raise ValueError(f"argument --config: no such file {path}")
+        with open(path, "rb") as f:
+            try:
+                spec = tomllib.load(f)
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"argument --config: {path} is not valid TOML ({e})") from None
+        unknown = set(spec) - {"experiment", "seeds", "config", "grid", "split_axes"}
+        if unknown:
+            raise ValueError(f"argument --config: unknown top-level keys {sorted(unknown)}; allowed: experiment, "
+                             "seeds, config, grid, split_axes")
+    experiment = args.experiment or spec.get("experiment")
+    if experiment not in EXPERIMENTS:
+        raise ValueError(f"argument EXPERIMENT must be one of {sorted(EXPERIMENTS)}; got {experiment!r}")
+    settings = dict(spec.get("config", {}))
+    for item in args.set or []:
+        k, v = _key_value(item, "--set")
+        settings[k] = _value(v)
+    grid_spec = {k: parse_axis(k, v) for k, v in spec.get("grid", {}).items()}
+    for item in args.grid or []:
+        k, v = _key_value(item, "--grid")
+        grid_spec[k] = parse_axis(k, v)
+    seeds = args.seeds if args.seeds is not None else spec.get("seeds", 1)
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ValueError(f"argument --seeds must be a positive integer; got {seeds!r}")
+    return {"experiment": experiment, "settings": settings, "grid": grid_spec, "seeds": seeds,
+            "split_axes": list(spec.get("split_axes", []))}
+
+
+def build(spec: dict[str, Any]):
+    """``(run, config, grid)`` of a resolved spec; a scalar value on a vector field (α(s)) is broadcast."""
+    from ecjax.sweeps import axis, grid
+    from ecjax.sweeps.sweep import _get
+
+    run, cfg = EXPERIMENTS[spec["experiment"]](spec["settings"])
+    axes = []
+    for name, values in spec["grid"].items():
+        field = np.shape(_get(cfg, name))
+        vals = np.asarray(values)
+        if field and vals.ndim == 1 and vals.dtype.kind in "fiub":
+            axes.append(axis(name, np.broadcast_to(vals[:, None], (len(vals), *field)).copy(),
+                             labels=[f"{v:g}" for v in vals]))
+        else:
+            axes.append(axis(name, vals))
+    return run, cfg, grid(*axes)
+
+
+# ---------------------------------------------------------------------------------------- commands
+def cmd_sweep(args) -> int:
+    from ecjax.sweeps import save, sweep
+    from ecjax.sweeps.store import check_name
+
+    spec = resolve(args)
+    check_name(args.name)
+    devices = None if args.devices is None else ("all" if args.devices == "all" else int(args.devices))
+    run, cfg, g = build(spec)
+    res = sweep(run, cfg, g, seeds=spec["seeds"], name=args.name, devices=devices, memory_budget=args.budget,
+                chunk_size=args.chunk_size, split_axes=spec["split_axes"], progress=not args.quiet,
+                resume=(Path(args.out) / args.name / "resume") if args.resume else None)
+    widths = [c["chunk_width"] for c in res.timing["calls"]]
+    spec = {**spec, "devices": devices, "chunk_widths": widths}
+    out = save(res, args.name, config=cfg, root=args.out, extra={"cli": spec})
+    print(f"{len(res)} agents in {res.timing['wall_s']:.1f}s -> {out}/")
+    return 0
+
+
+def _load(path: str):
+    from ecjax.sweeps import load
+
+    p = Path(path)
+    if not (p / "table.parquet").is_file() or not (p / "metadata.json").is_file():
+        raise ValueError(f"argument RESULTS_DIR: {p} holds no sweep results (table.parquet, metadata.json)")
+    return load(p)
+
+
+def _axis_columns(table, meta) -> list[str]:
+    return [n for b in meta["grid"]["blocks"] for n in b]
+
+
+def cmd_show(args) -> int:
+    from scipy import stats
+
+    table, meta = _load(args.results)
+    by = _axis_columns(table, meta)
+    scalars = [c for c in table.columns if c not in by + ["seed"] and np.asarray(table[c].iloc[0]).ndim == 0
+               and np.issubdtype(np.asarray(table[c].iloc[0]).dtype, np.number)]
+    curves = [c for c in table.columns if c not in by + ["seed"] + scalars]
+    finals = {c: table[c].map(lambda v: float(np.asarray(v.tolist() if hasattr(v, "tolist") else v, float)
+                                               .reshape(len(v), -1)[-1, 0]) if len(v) else np.nan)
+              for c in curves if np.asarray(table[c].iloc[0]).ndim >= 1}
+    frame = table[by + ["seed"] + scalars].assign(**{f"{c}[-1]": v for c, v in finals.items()})
+    cols = scalars + [f"{c}[-1]" for c in finals]
+    rows = []
+    for key, sub in (frame.groupby(by, sort=False) if by else [((), frame)]):
+        key = key if isinstance(key, tuple) else (key,)
+        row = {**dict(zip(by, key)), "n": len(sub)}
+        for c in cols:
+            x = sub[c].to_numpy(float)
+            x = x[np.isfinite(x)]
+            half = float(stats.t.ppf(0.95, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else np.nan
+            row[c] = f"{x.mean():.4g} ± {half:.2g}" if x.size else "nan"
+        rows.append(row)
+    import pandas as pd
+
+    print(f"{meta['name']}: {meta['rows']} rows; mean ± 90% CI over seeds (curves: last value)")
+    print(pd.DataFrame(rows).to_string(index=False))
+    return 0
+
+
+def cmd_plot(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    table, meta = _load(args.results)
+    by = _axis_columns(table, meta)
+    curves = [c for c in table.columns if c not in by + ["seed"] and np.asarray(table[c].iloc[0]).ndim == 1
+              and c in meta.get("step_axes", {}) or (c not in by + ["seed"] and np.asarray(table[c].iloc[0]).ndim == 1)]
+    metrics = args.metrics or curves
+    bad = [m for m in metrics if m not in curves]
+    if bad:
+        raise ValueError(f"argument --metrics: {bad} are not curve metrics; curves are {curves}")
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.5 * len(metrics), 3.4), squeeze=False)
+    for ax, m in zip(axes[0], metrics):
+        for key, sub in (table.groupby(by, sort=False) if by else [((), table)]):
+            y = np.stack([np.asarray(v, float) for v in sub[m]])
+            x = np.asarray(meta.get("step_axes", {}).get(m, np.arange(y.shape[1])))
+            mean = np.nanmean(y, 0)
+            ax.plot(x, mean, label=", ".join(f"{b}={k}" for b, k in zip(by, key if isinstance(key, tuple) else (key,))))
+        ax.set_title(m, fontsize=9)
+        ax.set_xlabel("step")
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    out = Path(args.results) / "plot.png"
+    fig.savefig(out, dpi=110)
+    print(f"-> {out}")
+    return 0
+
+
+def cmd_rerun(args) -> int:
+    from ecjax.sweeps import axis, grid, sweep
+    from ecjax.sweeps.store import provenance
+
+    table, meta = _load(args.results)
+    spec = meta.get("cli")
+    if spec is None:
+        raise ValueError(f"argument RESULTS_DIR: {args.results} was not written by 'ecjax sweep' (no 'cli' metadata)")
+    if not 0 <= args.row < len(table):
+        raise ValueError(f"argument --row must lie in [0, {len(table) - 1}]; got {args.row}")
+    run, cfg, g = build(spec)
+    n_seeds = spec["seeds"]
+    point, seed = args.row // n_seeds, int(table["seed"].iloc[args.row])
+    idx = g.indices()
+    one = grid(*[axis(a.name, a.values[idx[a.name][point]][None], labels=None if a.labels is None
+                      else [a.labels[idx[a.name][point]]]) for a in g.axes])
+    # The agent alone, in a call of its group's original width (padded with copies of itself): the same
+    # program, so the same numbers, for deep learners too.  Groups are the static-value combinations in
+    # order of first appearance, as the sweep formed them.
+    from ecjax.sweeps.sweep import _is_static
+
+    static = [n for n in g.names if _is_static(cfg, n) or n in spec.get("split_axes", [])]
+    pts = g.points()
+    combos = [tuple(np.asarray(pts[n][i]).tolist() for n in static) for i in range(g.size)]
+    group = list(dict.fromkeys(map(str, combos))).index(str(combos[point]))
+    widths = spec.get("chunk_widths") or [2] * (group + 1)
+    res = sweep(run, cfg, one, seeds=[seed], devices=spec.get("devices"), pad_to=int(widths[group]),
+                split_axes=spec.get("split_axes", []), progress=False)
+    stored = table.iloc[args.row]
+    mismatches = []
+    for k, v in res.metrics.items():
+        col = k
+        if col not in table.columns:
+            continue
+        want = np.asarray(stored[col].tolist() if hasattr(stored[col], "tolist") else stored[col])
+        got = np.asarray(v[0])
+        if want.shape != got.shape or not np.array_equal(want.astype(got.dtype) if want.dtype != object else want, got,
+                                                         equal_nan=True):
+            diff = np.nanmax(np.abs(want.astype(float) - got.astype(float))) if want.shape == got.shape else "shape"
+            mismatches.append(f"{k} (max |Δ| {diff})")
+    now = provenance()
+    env_notes = []
+    for what, old, new in (("package versions", meta.get("versions"), now["versions"]),
+                           ("git commit", (meta.get("git") or {}).get("commit"), now["git"]["commit"]),
+                           ("device", (meta.get("device") or {}).get("devices"), now["device"]["devices"])):
+        if old != new:
+            env_notes.append(f"{what} differ: stored {old}, now {new}")
+    for note in env_notes:
+        print(f"note: {note}")
+    if mismatches:
+        print(f"row {args.row} (seed {seed}) does NOT match: " + "; ".join(mismatches))
+        return 1
+    print(f"row {args.row} (seed {seed}) re-run alone: identical ({len(res.metrics)} metrics)")
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="ecjax", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("sweep", help="run a sweep and save it under results/NAME/")
+    s.add_argument("experiment", nargs="?", default=None, help=f"one of {sorted(EXPERIMENTS)} (or the config's)")
+    s.add_argument("--config", help="a TOML file: experiment, seeds, [config], [grid]")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="a config builder argument")
+    s.add_argument("--grid", action="append", metavar="AXIS=SPEC", help="an axis: a,b,c or start:stop:count")
+    s.add_argument("--seeds", type=int, default=None)
+    s.add_argument("--devices", default=None, help="'all' or a count of local devices")
+    s.add_argument("--budget", default=None, help="memory budget per call, e.g. 8GiB (default: half the free memory)")
+    s.add_argument("--chunk-size", type=int, default=None)
+    s.add_argument("--resume", action="store_true", help="keep finished chunks in NAME/resume/ and pick a killed run up")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--name", default="sweep")
+    s.add_argument("--out", default="results")
+    s.set_defaults(fn=cmd_sweep)
+    for name, fn, helptext in (("show", cmd_show, "summary table: mean and 90%% CI per grid point"),
+                               ("plot", cmd_plot, "curves per grid point -> RESULTS_DIR/plot.png")):
+        c = sub.add_parser(name, help=helptext)
+        c.add_argument("results", metavar="RESULTS_DIR")
+        if name == "plot":
+            c.add_argument("--metrics", nargs="+", default=None)
+        c.set_defaults(fn=fn)
+    r = sub.add_parser("rerun", help="re-run one row alone from its metadata and check it matches")
+    r.add_argument("results", metavar="RESULTS_DIR")
+    r.add_argument("--row", type=int, required=True)
+    r.set_defaults(fn=cmd_rerun)
+    args = p.parse_args(argv)
+    try:
+        return args.fn(args)
+    except ValueError as e:
+        print(f"ecjax {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
