@@ -17,11 +17,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
-import jax
 import jax.numpy as jnp
-import numpy as np
+from _rejax_timing import time_agents
 
 
 def main(argv=None):
@@ -41,16 +39,7 @@ def main(argv=None):
     )
     algo = algo.replace(eval_callback=lambda algo, ts, rng: jnp.zeros(()))
     out = {"library": "rejax 0.1.3", "steps": a.steps, "agent_steps_per_s": {}, "compile_s": {}}
-    for n in a.agents:
-        f = jax.jit(jax.vmap(algo.train))
-        keys = jax.random.split(jax.random.key(0), n)
-        t = time.perf_counter()
-        compiled = f.lower(keys).compile()
-        out["compile_s"][str(n)] = time.perf_counter() - t
-        t = time.perf_counter()  # compiled ahead of time: the call cannot recompile
-        jax.block_until_ready(compiled(keys))
-        out["agent_steps_per_s"][str(n)] = n * a.steps / (time.perf_counter() - t)
-    out["versions"] = {"jax": jax.__version__, "numpy": np.__version__}
+    time_agents(algo, a.agents, a.steps, out)
     print(json.dumps(out))
 
 

@@ -29,13 +29,13 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from scipy import stats  # noqa: E402
 
 from ecjax import criterion as crit  # noqa: E402
 from ecjax.deep import ddqn  # noqa: E402
 from ecjax.envs import gym  # noqa: E402
 from ecjax.sweeps import grid, save, sweep, zipped  # noqa: E402
 from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
+from ecjax.sweeps.stats import band, ci90  # noqa: E402
 from ecjax.sweeps.store import save_json  # noqa: E402
 
 LABELS = {crit.STANDARD: "DDQN", crit.EXPECTED: "Expected α-DDQN", crit.SURROGATE: "Surrogate α-DDQN"}
@@ -69,20 +69,6 @@ def parse_args(argv=None):
         p.error(f"argument --final-points must lie in [1, steps / eval_every]; got {a.final_points}")
     check_output_arguments(p, a)
     return a
-
-
-def ci90(x: np.ndarray) -> tuple[float, float]:
-    x = x[np.isfinite(x)]
-    if x.size < 2:
-        return float(np.mean(x)) if x.size else float("nan"), float("nan")
-    return float(x.mean()), float(stats.t.ppf(0.95, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
-
-
-def band(curves: np.ndarray):
-    m = np.nanmean(curves, 0)
-    n = np.sum(np.isfinite(curves), 0)
-    h = stats.t.ppf(0.95, np.maximum(n - 1, 1)) * np.nanstd(curves, 0, ddof=1) / np.sqrt(np.maximum(n, 1))
-    return m, h
 
 
 def main(argv=None) -> Path:

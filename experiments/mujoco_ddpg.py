@@ -38,11 +38,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from scipy import stats  # noqa: E402
 
 from ecjax import criterion as crit  # noqa: E402
 from ecjax.envs import control  # noqa: E402
 from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
+from ecjax.sweeps.stats import band, ci90  # noqa: E402
 from ecjax.sweeps.store import save_json  # noqa: E402
 
 LABELS = {crit.STANDARD: "DDPG", crit.EXPECTED: "Expected σ-DDPG", crit.SURROGATE: "Surrogate σ-DDPG"}
@@ -105,20 +105,6 @@ def env_schedule(a, env):
     steps = a.steps if a.steps is not None else steps
     every = a.eval_every if a.eval_every is not None else min(every, steps)
     return steps, every
-
-
-def ci90(x: np.ndarray) -> tuple[float, float]:
-    x = x[np.isfinite(x)]
-    if x.size < 2:
-        return float(np.mean(x)) if x.size else float("nan"), float("nan")
-    return float(x.mean()), float(stats.t.ppf(0.95, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
-
-
-def band(curves: np.ndarray):
-    m = np.nanmean(curves, 0)
-    n = np.sum(np.isfinite(curves), 0)
-    h = stats.t.ppf(0.95, np.maximum(n - 1, 1)) * np.nanstd(curves, 0, ddof=1) / np.sqrt(np.maximum(n, 1))
-    return m, h
 
 
 def _pin(index: int) -> None:

@@ -1,0 +1,23 @@
+"""Confidence intervals over seeds, for the experiment scripts' tables and figures."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+
+def ci90(x: np.ndarray) -> tuple[float, float]:
+    """``(mean, half-width of the 90% t-interval)`` of the finite values of ``x`` (NaN half-width if < 2)."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return float(np.mean(x)) if x.size else float("nan"), float("nan")
+    return float(x.mean()), float(stats.t.ppf(0.95, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+
+
+def band(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per step of ``curves [seeds, T]``: the mean and the 90% t half-width over the finite values."""
+    m = np.nanmean(curves, 0)
+    n = np.sum(np.isfinite(curves), 0)
+    h = stats.t.ppf(0.95, np.maximum(n - 1, 1)) * np.nanstd(curves, 0, ddof=1) / np.sqrt(np.maximum(n, 1))
+    return m, h
