@@ -72,6 +72,7 @@ def test_tabular_agents_are_bitwise_the_same_in_any_chunking():
             np.testing.assert_array_equal(part.metrics[k], whole.metrics[k], err_msg=f"{k}, chunk {chunk}")
 
 
+@pytest.mark.slow
 def test_deep_agents_are_bitwise_the_same_for_the_same_chunk_width():
     cfg = ddpg.ddpg_config("quadratic_bandit", num_steps=400, eval_every=200, learning_starts=64, buffer_size=400,
                            eval_steps=1, eval_envs=1, max_episode_steps=1)

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = Path(__file__).with_name("scripts") / "devices_check.py"
 
 
-@pytest.mark.parametrize("n_devices", [2, 4])
+@pytest.mark.parametrize("n_devices", [2, pytest.param(4, marks=pytest.mark.slow)])
 def test_tabular_agents_are_bitwise_the_same_on_forced_host_devices(n_devices):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     done = subprocess.run([sys.executable, str(SCRIPT), str(n_devices)], capture_output=True, text=True, env=env,

@@ -1,6 +1,7 @@
 """Divergence flags: an agent whose losses or parameters go non-finite is flagged; the others are untouched."""
 
 import numpy as np
+import pytest
 
 from ecjax.deep import ddpg, ddqn
 from ecjax.sweeps import grid, sweep
@@ -19,6 +20,7 @@ def _check(res, lr_name, bad_lr, good_lr, eval_every):
     np.testing.assert_array_equal((step - 1) // eval_every, first_block)
 
 
+@pytest.mark.slow
 def test_ddpg_agent_with_an_absurd_learning_rate_is_flagged_and_the_others_are_not_touched():
     cfg = ddpg.ddpg_config("quadratic_bandit", num_steps=600, eval_every=200, learning_starts=100, buffer_size=600,
                            eval_steps=1, eval_envs=1, max_episode_steps=1)
