@@ -223,8 +223,7 @@ def cmd_plot(args) -> int:
 
     table, meta = _load(args.results)
     by = _axis_columns(table, meta)
-    curves = [c for c in table.columns if c not in by + ["seed"] and np.asarray(table[c].iloc[0]).ndim == 1
-              and c in meta.get("step_axes", {}) or (c not in by + ["seed"] and np.asarray(table[c].iloc[0]).ndim == 1)]
+    curves = [c for c in table.columns if c not in by + ["seed"] and np.asarray(table[c].iloc[0]).ndim == 1]
     metrics = args.metrics or curves
     bad = [m for m in metrics if m not in curves]
     if bad:
