@@ -504,10 +504,9 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
                                  jnp.arange(cfg.train_every))
         stats = jax.tree.map(jnp.sum, stats)
         nan = jnp.full((), jnp.nan, jnp.float32)
-        ts, losses = jax.lax.cond((u + 1) * unit >= cfg.learning_starts,
-                                  lambda ts: update(cfg, ts, k_update),
-                                  lambda ts: (ts, {"critic_loss": nan, "actor_loss": nan, "q_mean": nan}), ts)
         updated = (u + 1) * unit >= cfg.learning_starts
+        ts, losses = jax.lax.cond(updated, lambda ts: update(cfg, ts, k_update),
+                                  lambda ts: (ts, {"critic_loss": nan, "actor_loss": nan, "q_mean": nan}), ts)
         ok = ~updated | (jnp.isfinite(losses["critic_loss"]) & jnp.isfinite(losses["actor_loss"]))
         return ts, {**stats, **losses, "ok": ok, "step": (u + 1) * unit}
 
