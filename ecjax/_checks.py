@@ -21,15 +21,36 @@ def is_concrete(*xs: Any) -> bool:
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(xs))
 
 
-def _np(x: Any) -> np.ndarray:
-    return np.asarray(x, dtype=np.float64)
+def _np(x: Any, name: str = "value") -> np.ndarray:
+    a = np.asarray(x)
+    if a.dtype.kind not in "biuf":
+        raise ValueError(f"argument '{name}' must be a number or an array of numbers; got {type(x).__name__} {x!r:.60}")
+    return a.astype(np.float64)
+
+
+def check_numbers(**named: Any) -> None:
+    """Each named value must be a number or an array of numbers (a string like "0.1" is refused, not parsed)."""
+    for name, x in named.items():
+        if x is not None and is_concrete(x):
+            _np(x, name)
+
+
+def check_type(name: str, x: Any, cls: type, what: str) -> None:
+    """Require ``isinstance(x, cls)``; ``what`` says how to make one."""
+    if not isinstance(x, cls):
+        raise TypeError(f"argument '{name}' must be {what}; got {type(x).__name__}")
+
+
+def check_finite(name: str, x: Any) -> None:
+    if is_concrete(x) and not np.isfinite(_np(x, name)).all():
+        raise ValueError(f"argument '{name}' must be finite; it has NaN or infinite entries")
 
 
 def check_range(name: str, x: Any, lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False) -> None:
     """Require every entry of ``x`` to lie in the interval [lo, hi] (ends open if asked)."""
     if not is_concrete(x):
         return
-    a = _np(x)
+    a = _np(x, name)
     if a.size == 0:
         raise ValueError(f"argument '{name}' is empty; it must hold values in {_interval(lo, hi, lo_open, hi_open)}")
     bad = ~np.isfinite(a)
@@ -51,7 +72,7 @@ def check_distribution(name: str, p: Any, axis: int = -1, atol: float = 1e-6) ->
     """Require non-negative entries that sum to one along ``axis``."""
     if not is_concrete(p):
         return
-    a = _np(p)
+    a = _np(p, name)
     if a.size == 0:
         raise ValueError(f"argument '{name}' is empty; it must be a probability distribution")
     if not np.isfinite(a).all():

@@ -33,3 +33,18 @@ def ordered_sum(x: jax.Array, axis: int = -1) -> jax.Array:
 def ordered_dot(w: jax.Array, x: jax.Array, axis: int = -1) -> jax.Array:
     """``Σ_i w_i x_i`` over ``axis`` (broadcasting), in a fixed order: see :func:`ordered_sum`."""
     return ordered_sum(w * x, axis)
+
+
+def pairwise_mean(x: jax.Array) -> jax.Array:
+    """``mean(x)`` over a 1-d ``[n]`` array, added as a fixed binary tree of elementwise adds.
+
+    No loop (cheap inside an update step) and no reduction kernel (whose order XLA may choose
+    differently in another compilation, e.g. one partitioned over devices).
+    """
+    n = x.shape[0]
+    while x.shape[0] > 1:
+        if x.shape[0] % 2:
+            x = jnp.concatenate([x, jnp.zeros((1,), x.dtype)])
+        half = x.shape[0] // 2
+        x = x[:half] + x[half:]
+    return x[0] / n

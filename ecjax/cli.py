@@ -6,6 +6,10 @@
     ecjax plot results/my_sweep             # curves per grid point -> results/my_sweep/plot.png
     ecjax rerun results/my_sweep --row 17   # that agent alone, checked against its row
 
+Over several processes or hosts, start the same command in each (process 0 writes the results)::
+
+    ecjax sweep ddpg --config study.toml --coordinator 10.0.0.1:1234 --num-processes 2 --process-id 0
+
 A config file is TOML (read with ``tomllib``, so nothing in it is executed)::
 
     experiment = "ddpg"
@@ -158,6 +162,7 @@ def cmd_sweep(args) -> int:
     from ecjax.sweeps import save, sweep
     from ecjax.sweeps.store import check_name
 
+    _distributed(args)  # before anything touches JAX
     spec = resolve(args)
     check_name(args.name)
     devices = None if args.devices is None else ("all" if args.devices == "all" else int(args.devices))
@@ -167,9 +172,29 @@ def cmd_sweep(args) -> int:
                 resume=(Path(args.out) / args.name / "resume") if args.resume else None)
     widths = [c["chunk_width"] for c in res.timing["calls"]]
     spec = {**spec, "devices": devices, "chunk_widths": widths}
-    out = save(res, args.name, config=cfg, root=args.out, extra={"cli": spec})
-    print(f"{len(res)} agents in {res.timing['wall_s']:.1f}s -> {out}/")
+    import jax
+
+    if jax.process_index() == 0:  # every process holds the whole result; one writes it
+        out = save(res, args.name, config=cfg, root=args.out, extra={"cli": {**spec, "processes": jax.process_count()}})
+        print(f"{len(res)} agents in {res.timing['wall_s']:.1f}s -> {out}/")
     return 0
+
+
+def _distributed(args) -> None:
+    """``--distributed`` or ``--coordinator/--num-processes/--process-id``: one sweep over several processes."""
+    explicit = [args.coordinator, args.num_processes, args.process_id]
+    if not args.distributed and all(v is None for v in explicit):
+        return
+    if any(v is None for v in explicit) and any(v is not None for v in explicit):
+        raise ValueError("arguments --coordinator, --num-processes and --process-id go together (or use "
+                         "--distributed alone where JAX finds its cluster itself, e.g. under SLURM)")
+    if args.num_processes is not None and (args.num_processes < 1 or not 0 <= args.process_id < args.num_processes):
+        raise ValueError(f"argument --process-id must lie in [0, --num-processes); got {args.process_id} of "
+                         f"{args.num_processes}")
+    import jax
+
+    jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
+                               process_id=args.process_id)
 
 
 def _load(path: str):
@@ -245,6 +270,13 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def _cell(v: Any, dtype) -> np.ndarray:
+    """A table cell (a scalar, or Parquet's nested lists read back as object arrays) as one array."""
+    if isinstance(v, np.ndarray) and v.dtype == object:
+        return np.array([_cell(x, dtype) for x in v], dtype=dtype) if len(v) else np.zeros((0,), dtype)
+    return np.asarray(v, dtype=dtype)
+
+
 def cmd_rerun(args) -> int:
     from ecjax.sweeps import axis, grid, sweep
     from ecjax.sweeps.store import provenance
@@ -279,17 +311,17 @@ def cmd_rerun(args) -> int:
         col = k
         if col not in table.columns:
             continue
-        want = np.asarray(stored[col].tolist() if hasattr(stored[col], "tolist") else stored[col])
         got = np.asarray(v[0])
-        if want.shape != got.shape or not np.array_equal(want.astype(got.dtype) if want.dtype != object else want, got,
-                                                         equal_nan=True):
+        want = _cell(stored[col], got.dtype)
+        if want.shape != got.shape or not np.array_equal(want, got, equal_nan=got.dtype.kind in "fc"):
             diff = np.nanmax(np.abs(want.astype(float) - got.astype(float))) if want.shape == got.shape else "shape"
             mismatches.append(f"{k} (max |Δ| {diff})")
     now = provenance()
     env_notes = []
     for what, old, new in (("package versions", meta.get("versions"), now["versions"]),
                            ("git commit", (meta.get("git") or {}).get("commit"), now["git"]["commit"]),
-                           ("device", (meta.get("device") or {}).get("devices"), now["device"]["devices"])):
+                           ("device", (meta.get("device") or {}).get("devices"), now["device"]["devices"]),
+                           ("process count", spec.get("processes", 1), 1)):
         if old != new:
             env_notes.append(f"{what} differ: stored {old}, now {new}")
     for note in env_notes:
@@ -315,6 +347,11 @@ def main(argv=None) -> int:
     s.add_argument("--chunk-size", type=int, default=None)
     s.add_argument("--resume", action="store_true", help="keep finished chunks in NAME/resume/ and pick a killed run up")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--distributed", action="store_true",
+                   help="run over several processes: jax.distributed finds its cluster (SLURM, TPU pods, ...)")
+    s.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="process 0's address (jax.distributed)")
+    s.add_argument("--num-processes", type=int, default=None)
+    s.add_argument("--process-id", type=int, default=None)
     s.add_argument("--name", default="sweep")
     s.add_argument("--out", default="results")
     s.set_defaults(fn=cmd_sweep)

@@ -1,10 +1,17 @@
 """Test configuration: the exact engine is checked in float64."""
 
+import tempfile
+
 import jax
 import numpy as np
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+# Many tests compile the same program more than once (an agent alone at its sweep's width, a rerun of
+# a row): a compilation cache for this test session only (a fresh folder) compiles each once.
+jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="ecjax-test-xla-cache-"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 @pytest.fixture

@@ -27,6 +27,12 @@ def cases():
     return out
 
 
+# Compiled once per shape: these tests call the engine in Python loops, and eager dispatch is slow.
+_mixture_value = jax.jit(al.mixture_value)
+_alpha_optimal = jax.jit(al.alpha_optimal)
+_policy_evaluation = jax.jit(bm.policy_evaluation)
+
+
 def test_equivalence_lemma(cases, rng):
     """v^π_α (value on M_α) = v^{π^α(π, π0)} (value of the mixture on M), any π."""
     for mdp, pi0, alpha in cases:
@@ -34,7 +40,7 @@ def test_equivalence_lemma(cases, rng):
         for _ in range(3):
             pi = random_policy(rng, 7, 3)
             np.testing.assert_allclose(
-                bm.policy_evaluation(m_alpha, pi), al.mixture_value(mdp, pi, alpha, pi0), atol=1e-10
+                _policy_evaluation(m_alpha, pi), _mixture_value(mdp, pi, alpha, pi0), atol=1e-10
             )
 
 
@@ -51,9 +57,9 @@ def test_surrogate_bellman_operators(cases, rng):
 def test_alpha_optimal_is_fixed_point_and_greedy_in_M(cases):
     """v*_α = T_α v*_α, v*_α = v^{π^α(π*_α, π0)}, and π*_α ∈ G(v*_α) on the original M (claim 3)."""
     for mdp, pi0, alpha in cases:
-        sol = al.alpha_optimal(mdp, alpha, pi0)
+        sol = _alpha_optimal(mdp, alpha, pi0)
         assert float(sol.residual) < 1e-10
-        np.testing.assert_allclose(al.mixture_value(mdp, sol.pi, alpha, pi0), sol.v, atol=1e-10)
+        np.testing.assert_allclose(_mixture_value(mdp, sol.pi, alpha, pi0), sol.v, atol=1e-10)
         np.testing.assert_allclose(bm.bellman_pi(mdp, sol.pi, sol.v), bm.bellman(mdp, sol.v), atol=1e-10)
         # Value iteration with T_α from zero reaches the same fixed point.
         v_vi, _ = bm.value_iteration(mdp, tol=1e-12, operator=lambda m, v: al.bellman_alpha(m, alpha, pi0, v))
@@ -62,22 +68,22 @@ def test_alpha_optimal_is_fixed_point_and_greedy_in_M(cases):
 
 def test_alpha_optimal_beats_every_mixture(cases, rng):
     for mdp, pi0, alpha in cases:
-        sol = al.alpha_optimal(mdp, alpha, pi0)
+        sol = _alpha_optimal(mdp, alpha, pi0)
         for _ in range(10):
-            v = al.mixture_value(mdp, random_policy(rng, 7, 3), alpha, pi0)
+            v = _mixture_value(mdp, random_policy(rng, 7, 3), alpha, pi0)
             assert np.all(np.asarray(v) <= np.asarray(sol.v) + 1e-10)
 
 
 def test_improvement_proposition(cases):
     """v^{π0} <= v*_α <= v^{π^β(π*_α, π0)} for every β in [0, α], strictly when π0 is not optimal."""
     for mdp, pi0, alpha in cases:
-        sol = al.alpha_optimal(mdp, alpha, pi0)
-        v_pi0 = bm.policy_evaluation(mdp, pi0)
+        sol = _alpha_optimal(mdp, alpha, pi0)
+        v_pi0 = _policy_evaluation(mdp, pi0)
         assert np.all(np.asarray(v_pi0) <= np.asarray(sol.v) + 1e-12)
         assert np.any(np.asarray(v_pi0) < np.asarray(sol.v) - 1e-6)  # random π0 is never optimal
         for frac in np.linspace(0.0, 1.0, 6):
             beta = frac * jnp.asarray(alpha)
-            v_beta = al.mixture_value(mdp, sol.pi, beta, pi0)
+            v_beta = _mixture_value(mdp, sol.pi, beta, pi0)
             assert np.all(np.asarray(sol.v) <= np.asarray(v_beta) + 1e-10)
 
 
@@ -96,11 +102,10 @@ def test_q_functions_lemma(cases):
 def test_expected_operator_fixed_point(cases):
     """q^{π^α(π*_α, π0)} = T^Eq_α q^{π^α(π*_α, π0)}; iterating T^Eq_α from zero reaches it."""
     for mdp, pi0, alpha in cases:
-        sol = al.alpha_optimal(mdp, alpha, pi0)
+        sol = _alpha_optimal(mdp, alpha, pi0)
         np.testing.assert_allclose(al.bellman_expected_q(mdp, alpha, pi0, sol.q_mix), sol.q_mix, atol=1e-10)
-        q = jnp.zeros((7, 3))
-        for _ in range(400):
-            q = al.bellman_expected_q(mdp, alpha, pi0, q)
+        q = jax.jit(lambda q: jax.lax.fori_loop(0, 400, lambda i, q: al.bellman_expected_q(mdp, alpha, pi0, q), q))(
+            jnp.zeros((7, 3)))
         np.testing.assert_allclose(q, sol.q_mix, atol=1e-9)
 
 

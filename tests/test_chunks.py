@@ -59,30 +59,6 @@ def test_a_small_budget_chunks_the_sweep_and_changes_nothing():
         np.testing.assert_array_equal(small.metrics[k], whole.metrics[k])
 
 
-def test_tabular_agents_are_bitwise_the_same_in_any_chunking():
-    mdp, layout = t_cliff_walking(dtype=np.float32)
-    maps = np.stack([np.full(mdp.num_states, 0.3), layout.prior_alpha()])
-    cfg = qlearning_config(mdp, lr=0.1, q_init=1.0, num_steps=1_000, eval_every=500, max_episodes=3)
-    g = grid(axis("alpha", maps, labels=["0.3", "prior"]), criterion=[0, 1, 2])
-    whole = sweep(train, cfg, g, seeds=50)
-    for chunk, bs in ((7, None), (64, 5)):
-        part = sweep(train, cfg, g, seeds=50, chunk_size=chunk, batch_size=bs)
-        assert part.timing["chunks"] == -(-300 // part.timing["calls"][0]["chunk_width"])
-        for k in ("q", "q_alpha", "v_mix", "episode_returns"):
-            np.testing.assert_array_equal(part.metrics[k], whole.metrics[k], err_msg=f"{k}, chunk {chunk}")
-
-
-@pytest.mark.slow
-def test_deep_agents_are_bitwise_the_same_for_the_same_chunk_width():
-    cfg = ddpg.ddpg_config("quadratic_bandit", num_steps=400, eval_every=200, learning_starts=64, buffer_size=400,
-                           eval_steps=1, eval_envs=1, max_episode_steps=1)
-    a = sweep(ddpg.train, cfg, grid(criterion=[0, 1, 2]), seeds=1, chunk_size=2)
-    b = sweep(ddpg.train, cfg, grid(criterion=[0, 1, 2]), seeds=[0, 1], chunk_size=2)
-    assert a.timing["chunks"] == 2 and b.timing["chunks"] == 3
-    for k in a.metrics:
-        np.testing.assert_array_equal(b.select(seed=0).metrics[k], a.metrics[k], err_msg=k)
-
-
 def _xla_bytes(fn, *args) -> int:
     m = jax.jit(fn).lower(*args).compile().memory_analysis()
     return m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes

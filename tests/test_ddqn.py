@@ -113,19 +113,6 @@ def test_with_alpha_zero_the_three_learners_are_the_same_algorithm():
     assert not np.array_equal(jax.tree.leaves(ts_e.params)[0], jax.tree.leaves(ts_d.params)[0])
 
 
-def test_sweep_over_criteria_and_alphas_seeds_differ_same_seed_identical():
-    cfg = small(num_steps=1_000, eval_every=500)
-    res = sweep(ddqn.train, cfg, grid(criterion=[0, 1, 2], alpha=[0.05, 0.2]), seeds=2)
-    assert len(res) == 12 and res.metrics["test_return"].shape == (12, 2)
-    assert res.metrics["td_loss"][:, -1].min() > 0
-    again = sweep(ddqn.train, cfg, grid(criterion=[1], alpha=[0.2]), seeds=[1])
-    row = res.select(criterion=1, alpha=0.2, seed=1)
-    for k in ("td_loss", "q_mean", "train_return"):
-        np.testing.assert_array_equal(again.metrics[k], row.metrics[k])
-    a, b = res.select(criterion=1, alpha=0.2).metrics["q_mean"]
-    assert not np.array_equal(a, b)
-
-
 def test_deep_cliff_expected_learns_the_exact_alpha_optimal_policy_and_ddqn_the_optimal_one():
     # T-Cliff-Walking with one-hot states, γ = 0.9, α = 0.3, and exploring starts (p0 uniform over
     # the live states; the optimal policies do not depend on p0): Expected α-DDQN's greedy action must

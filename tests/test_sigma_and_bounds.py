@@ -91,43 +91,60 @@ def test_gaussian_bias_bound_holds(seed):
 @pytest.mark.parametrize("seed", range(3))
 def test_gaussian_sensitivity_bound_holds(seed):
     cmdp, _, _ = smooth_cmdp(seed)
-    grid = sg.action_grid(-1, 1, 41)
+    grid = jnp.asarray(sg.action_grid(-1, 1, 41))
     rng = np.random.default_rng(seed)
-    for sigma in [0.1, 0.3]:
+    deltas = np.repeat([0.01, 0.1, 0.5], 5)
+
+    @jax.jit
+    def quantities(sigma, v_noise):
         msig = sg.sigma_surrogate(cmdp, grid, sigma)
         sol = sg.sigma_optimal(cmdp, grid, sigma)
-        for delta in [0.01, 0.1, 0.5]:
-            for _ in range(5):
-                v_hat = sol.v + delta * jnp.asarray(rng.choice([-1.0, 1.0], 4))
-                pi_hat = bm.greedy_policy(bm.q_backup(msig, v_hat))
-                mu_hat = jnp.asarray(grid)[jnp.argmax(pi_hat, -1)]
-                gap = jnp.max(jnp.abs(sol.v - bm.policy_evaluation(msig, pi_hat)))
-                bound = bounds.sigma_sensitivity_bound(cmdp.gamma, delta, sol.mu, mu_hat, sigma)
-                assert float(gap) <= float(bound) + 1e-12
+
+        def perturbed(v_hat):
+            pi_hat = bm.greedy_policy(bm.q_backup(msig, v_hat))
+            return jnp.max(jnp.abs(sol.v - bm.policy_evaluation(msig, pi_hat))), grid[jnp.argmax(pi_hat, -1)]
+
+        gaps, mu_hats = jax.vmap(perturbed)(sol.v + v_noise)
+        return sol.mu, gaps, mu_hats
+
+    for sigma in [0.1, 0.3]:
+        noise = deltas[:, None] * rng.choice([-1.0, 1.0], (deltas.size, 4))
+        mu, gaps, mu_hats = quantities(sigma, noise)
+        for d, gap, mu_hat in zip(deltas, gaps, mu_hats):
+            assert float(gap) <= float(bounds.sigma_sensitivity_bound(cmdp.gamma, d, mu, mu_hat, sigma)) + 1e-12
 
 
 def test_alpha_bias_and_sensitivity_bounds_hold_on_random_mdps():
-    rng = np.random.default_rng(3)
-    for i, mdp in enumerate(random_mdps(8, S=6, A=3, gamma=0.9, seed=21)):
-        pi0 = random_policy(rng, 6, 3)
+    @jax.jit
+    def quantities(mdp, pi0, alpha, v_noise):
+        """Everything the bounds compare, in one compiled call: v_noise [15, S] scaled per δ outside."""
         v_star = bm.solve(mdp).v
         L = bounds.lipschitz(mdp, pi0, v_star)
-        assert np.all(np.asarray(L) >= -1e-12)
-        alpha = 0.3 if i % 2 else jnp.asarray(rng.uniform(0, 0.6, 6))
         sol = al.alpha_optimal(mdp, alpha, pi0)
-        bias = float(jnp.max(jnp.abs(v_star - sol.v)))
+        v_greedy = bm.policy_evaluation(mdp, sol.pi)
+
+        def perturbed(v_hat):
+            pi_hat = bm.greedy_policy(bm.q_backup(mdp, v_hat))
+            v_mix = al.mixture_value(mdp, pi_hat, alpha, pi0)
+            return jnp.max(jnp.abs(sol.v - v_mix)), jnp.max(jnp.abs(v_star - v_mix))
+
+        gaps, totals = jax.vmap(perturbed)(sol.v + v_noise)
+        return L, jnp.max(jnp.abs(v_star - sol.v)), jnp.max(jnp.abs(v_star - v_greedy)), gaps, totals
+
+    rng = np.random.default_rng(3)
+    deltas = np.repeat([0.01, 0.1, 1.0], 5)
+    for i, mdp in enumerate(random_mdps(8, S=6, A=3, gamma=0.9, seed=21)):
+        pi0 = random_policy(rng, 6, 3)
+        alpha = jnp.asarray(0.3) if i % 2 else jnp.asarray(rng.uniform(0, 0.6, 6))
+        noise = deltas[:, None] * rng.uniform(-1, 1, (deltas.size, 6))
+        L, bias, greedy_gap, gaps, totals = map(np.asarray, quantities(mdp, pi0, alpha, noise))
+        assert np.all(L >= -1e-12)
         assert bias <= float(bounds.alpha_bias_bound(L, alpha, mdp.gamma)) + 1e-12
         # The greedy π*_α is between the mixture and the optimum (first inequality of the bias proposition).
-        v_greedy = bm.policy_evaluation(mdp, sol.pi)
-        assert float(jnp.max(jnp.abs(v_star - v_greedy))) <= bias + 1e-12
-        for delta in [0.01, 0.1, 1.0]:
-            for _ in range(5):
-                v_hat = sol.v + delta * jnp.asarray(rng.uniform(-1, 1, 6))
-                pi_hat = bm.greedy_policy(bm.q_backup(mdp, v_hat))
-                gap = jnp.max(jnp.abs(sol.v - al.mixture_value(mdp, pi_hat, alpha, pi0)))
-                assert float(gap) <= float(bounds.alpha_sensitivity_bound(alpha, mdp.gamma, delta)) + 1e-12
-                total = jnp.max(jnp.abs(v_star - al.mixture_value(mdp, pi_hat, alpha, pi0)))
-                assert float(total) <= float(bounds.alpha_tradeoff_bound(L, alpha, mdp.gamma, delta)) + 1e-12
+        assert greedy_gap <= bias + 1e-12
+        for d, gap, total in zip(deltas, gaps, totals):
+            assert gap <= float(bounds.alpha_sensitivity_bound(alpha, mdp.gamma, d)) + 1e-12
+            assert total <= float(bounds.alpha_tradeoff_bound(L, alpha, mdp.gamma, d)) + 1e-12
 
 
 class TestBadInput:

@@ -118,7 +118,7 @@ class TestBadInput:
         assert "grid axis 'alpha' is empty" in self._no_trace(grid={"alpha": []})
 
     def test_mismatched_zip(self):
-        with pytest.raises(ValueError, match="zipped axes must have equal lengths"):
+        with pytest.raises(ValueError, match="must have equal lengths"):
             zipped(alpha=[0.1, 0.2], lr=[1.0])
 
     def test_value_out_of_range(self):

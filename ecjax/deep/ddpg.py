@@ -31,6 +31,7 @@ from flax import struct
 from ecjax import _checks
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
+from ecjax.sweeps import progress
 from ecjax.envs import control
 
 
@@ -125,8 +126,9 @@ def ddpg_config(env, sigma=0.2, criterion="standard", backend=None, env_kwargs=N
     else:
         raise ValueError(f"argument 'env' must be one of {list(control.NAMES)} or a task with Brax's API; got {env!r}")
     _check_task(task)
-    cfg = DDPGConfig(env=task, env_name=name, **kw)
     f32 = ("actor_lr", "critic_lr", "critic_l2", "tau", "gamma", "ou_theta", "ou_dt", "test_sigmas")
+    _checks.check_numbers(sigma=sigma, **{k: v for k, v in kw.items() if k in f32})
+    cfg = DDPGConfig(env=task, env_name=name, **kw)
     cfg = cfg.replace(sigma=jnp.asarray(sigma, jnp.float32),
                       criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32),
                       **{k: jnp.asarray(getattr(cfg, k), jnp.float32) for k in f32})
@@ -508,6 +510,7 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
         ts, losses = jax.lax.cond(updated, lambda ts: update(cfg, ts, k_update),
                                   lambda ts: (ts, {"critic_loss": nan, "actor_loss": nan, "q_mean": nan}), ts)
         ok = ~updated | (jnp.isfinite(losses["critic_loss"]) & jnp.isfinite(losses["actor_loss"]))
+        progress.tick((u + 1) * unit, cfg.num_steps, unit)  # traces nothing unless a sweep shows progress
         return ts, {**stats, **losses, "ok": ok, "step": (u + 1) * unit}
 
     def block(ts, b):

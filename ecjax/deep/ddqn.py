@@ -30,8 +30,10 @@ import optax
 from flax import struct
 
 from ecjax import _checks
+from ecjax._numerics import pairwise_mean
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
+from ecjax.sweeps import progress
 from ecjax.deep.networks import q_network
 from ecjax.envs import gym
 
@@ -122,6 +124,9 @@ class DDQNConfig:
         network(self)
 
 
+_NUMERIC = ("lr", "gamma", "max_grad_norm", "eps_start", "eps_anneal_steps", "eval_eps", "betas", "target_period")
+
+
 def ddqn_config(env, alpha=0.01, criterion="standard", pi0=None, env_kwargs=None, **kw) -> DDQNConfig:
     """A checked :class:`DDQNConfig` (``pi0`` default uniform).
 
@@ -136,8 +141,9 @@ def ddqn_config(env, alpha=0.01, criterion="standard", pi0=None, env_kwargs=None
         e, params, env = env, env.default_params, getattr(env, "name", type(env).__name__)
     else:
         raise ValueError(f"argument 'env' must be one of {list(gym.NAMES)} or a gymnax Environment; got {env!r}")
+    _checks.check_numbers(alpha=alpha, pi0=pi0, **{k: v for k, v in kw.items() if k in _NUMERIC})
     A = e.num_actions
-    pi0 = jnp.full((A,), 1.0 / A) if pi0 is None else jnp.asarray(pi0, jnp.float32)
+    pi0 = jnp.full((A,), 1.0 / A, jnp.float32) if pi0 is None else jnp.asarray(pi0, jnp.float32)
     if env not in gym.MINATAR:
         kw.setdefault("network", "mlp")
         kw.setdefault("hidden", (64, 64))
@@ -146,7 +152,7 @@ def ddqn_config(env, alpha=0.01, criterion="standard", pi0=None, env_kwargs=None
     cfg = cfg.replace(
         alpha=jnp.asarray(alpha, jnp.float32), criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32),
         **{k: jnp.asarray(getattr(cfg, k), jnp.float32)
-           for k in ("lr", "gamma", "max_grad_norm", "eps_start", "eps_anneal_steps", "eval_eps", "betas")},
+           for k in _NUMERIC[:-1]},
         target_period=jnp.asarray(cfg.target_period, jnp.int32),
     )
     cfg.check()
@@ -246,7 +252,9 @@ def loss_fn(cfg: DDQNConfig, net, params, target_params, batch, y=None):
     q_sa = jnp.take_along_axis(q, batch["action"][:, None].astype(jnp.int32), axis=-1)[:, 0]
     err = q_sa - y
     loss = optax.huber_loss(err, delta=1.0) if cfg.loss == "huber" else 0.5 * err**2
-    return jnp.mean(loss), jnp.mean(q_sa)
+    # q_mean, a diagnostic, in a fixed order: a reduction kernel may be compiled in another order when
+    # the program is partitioned over devices
+    return jnp.mean(loss), pairwise_mean(q_sa)
 
 
 def optimizer(cfg: DDQNConfig) -> optax.GradientTransformation:
@@ -347,6 +355,7 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
             lambda ts: (ts, (nan, nan)),
             ts)
         ok = (t < cfg.learning_starts) | jnp.isfinite(loss)
+        progress.tick(t, cfg.num_steps, unit)  # traces nothing unless a sweep shows progress
         return ts, {**stats, "loss": loss, "q_mean": q_mean, "ok": ok, "step": t}
 
     def block(ts, b):

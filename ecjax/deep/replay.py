@@ -30,6 +30,9 @@ class Replay:
 
 def init(example: Any, capacity: int) -> Replay:
     """An empty buffer for transitions shaped like ``example`` (one transition, no batch axis)."""
+    from ecjax import _checks
+
+    _checks.check_positive_int("capacity", capacity)
     data = jax.tree.map(lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.asarray(x).dtype), example)
     return Replay(data=data, ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
@@ -44,6 +47,9 @@ def add(buf: Replay, batch: Any) -> Replay:
 
 def sample(buf: Replay, key: jax.Array, batch_size: int) -> Any:
     """``batch_size`` transitions drawn uniformly, with replacement, from the filled slots (leaves ``[batch, ...]``)."""
+    from ecjax import _checks
+
+    _checks.check_positive_int("batch_size", batch_size)
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.size, 1))
     return jax.tree.map(lambda d: d[idx], buf.data)
 

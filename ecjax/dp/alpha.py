@@ -77,6 +77,9 @@ def explore_value(q: jax.Array, alpha: jax.Array, pi0: jax.Array) -> jax.Array:
     This is the one quantity the Expected criterion bootstraps on (T^Eq_α below,
     the target of Expected α-Q-learning, α-DDQN's Expected target).
     """
+    if jnp.shape(q)[-1:] != jnp.shape(pi0)[-1:] or jnp.ndim(q) != jnp.ndim(pi0):
+        raise ValueError(f"arguments 'q' and 'pi0' must have one shape ([S, A], or [A] for one state); got "
+                         f"{jnp.shape(q)} and {jnp.shape(pi0)}")
     a = jnp.broadcast_to(jnp.asarray(alpha, q.dtype), q.shape[:1])
     return exploring_value(jnp.max(q, axis=-1), policy_average(pi0, q), a)
 

@@ -28,6 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ecjax import _checks
+
 from ecjax.dp import operators as bm
 from ecjax.dp.mdp import FiniteMDP
 
@@ -38,9 +40,22 @@ def lipschitz(mdp: FiniteMDP, pi0: jax.Array, v_star: jax.Array | None = None) -
     return v_star - bm.bellman_pi(mdp, pi0, v_star)
 
 
+def _check(alpha=None, gamma=None, delta=None, sigma=None) -> None:
+    """The bounds' arguments, when concrete (the bounds are also evaluated inside jit and vmap)."""
+    if alpha is not None:
+        _checks.check_range("alpha", alpha, 0.0, 1.0)
+    if gamma is not None:
+        _checks.check_range("gamma", gamma, 0.0, 1.0, hi_open=True)
+    if delta is not None:
+        _checks.check_range("delta", delta, 0.0, np.inf)
+    if sigma is not None:
+        _checks.check_range("sigma", sigma, 0.0, np.inf)
+
+
 def alpha_bias_bound(L: jax.Array, alpha: jax.Array, gamma: jax.Array) -> jax.Array:
     """Bias term ``max_s α(s) L(s) / (1-γ)`` (= α L / (1-γ) for a constant α)."""
-    return jnp.max(jnp.broadcast_to(alpha, L.shape) * L) / (1.0 - gamma)
+    _check(alpha=alpha, gamma=gamma)
+    return jnp.max(jnp.broadcast_to(alpha, jnp.shape(L)) * L) / (1.0 - gamma)
 
 
 def alpha_sensitivity_bound(alpha: jax.Array, gamma: jax.Array, delta: jax.Array) -> jax.Array:
@@ -49,6 +64,7 @@ def alpha_sensitivity_bound(alpha: jax.Array, gamma: jax.Array, delta: jax.Array
     For a state map α(s) the mixtures' total variation is at most 2 (1 - min_s α(s)),
     so the same proof gives the bound with ``min_s α(s)``.
     """
+    _check(alpha=alpha, gamma=gamma, delta=delta)
     return 2.0 * (1.0 - jnp.min(alpha)) * gamma * delta / (1.0 - gamma)
 
 
@@ -64,6 +80,7 @@ def sigma_lipschitz_constant(L_r, L_p, r_max, gamma):
 
 def sigma_bias_bound(L_r, L_p, r_max, gamma, sigma):
     """``√(2/π) 𝓛 ‖σ‖₁ / (1-γ)²`` (Proposition "gaussian bias", the constant of its proof)."""
+    _check(gamma=gamma, sigma=sigma)
     calL = sigma_lipschitz_constant(L_r, L_p, r_max, gamma)
     return jnp.sqrt(2.0 / jnp.pi) * calL * jnp.sum(jnp.abs(jnp.atleast_1d(sigma))) / (1.0 - gamma) ** 2
 
@@ -75,7 +92,9 @@ def sigma_sensitivity_bound(gamma, delta, mu_star, mu_hat, sigma, as_printed: bo
       mu_star, mu_hat: ``[S, d]`` means; sigma: scalar or ``[d]`` (> 0).
       as_printed: use the theorem's printed ``min{½ ‖μ* - μ̂‖_{σ⁻²}, 2}`` (see module doc).
     """
-    w = jnp.sqrt(jnp.sum(((mu_star - mu_hat) / sigma) ** 2, axis=-1))
+    _check(gamma=gamma, delta=delta)
+    _checks.check_range("sigma", sigma, 0.0, np.inf, lo_open=True)
+    w = jnp.sqrt(jnp.sum(((jnp.atleast_2d(mu_star) - jnp.atleast_2d(mu_hat)) / sigma) ** 2, axis=-1))
     scale = 0.5 if as_printed else 1.0
     return gamma * delta * jnp.minimum(scale * jnp.max(w), 2.0) / (1.0 - gamma)
 

@@ -80,6 +80,7 @@ def finite_mdp(
         raise ValueError(f"argument 'P' must have shape (S, A, S); got {P_np.shape}")
     S, A, _ = P_np.shape
     _checks.check_shape("r", r_np, (S, A))
+    _checks.check_finite("r", r_np)
     _checks.check_range("gamma", gamma, 0.0, 1.0, hi_open=True)
     _checks.check_shape("gamma", np.asarray(gamma), ())
     if terminal is None:
@@ -128,6 +129,13 @@ def random_mdp(
       gamma: discount.
       branching: if given, each (s, a) reaches only this many random next states.
     """
+    _checks.check_positive_int("num_states", num_states)
+    _checks.check_positive_int("num_actions", num_actions)
+    _checks.check_range("gamma", gamma, 0.0, 1.0, hi_open=True)
+    if branching is not None:
+        _checks.check_positive_int("branching", branching)
+        if branching > num_states:
+            raise ValueError(f"argument 'branching' must lie in [1, num_states={num_states}]; got {branching}")
     k_p, k_r, k_m = jax.random.split(key, 3)
     P = jax.random.dirichlet(k_p, jnp.ones(num_states, dtype), (num_states, num_actions))
     if branching is not None and branching < num_states:
@@ -147,16 +155,24 @@ def random_mdp(
 
 def uniform_policy(num_states: int, num_actions: int, dtype: Any = None) -> jax.Array:
     """``[S, A]`` uniform policy (the paper's usual π0)."""
+    _checks.check_positive_int("num_states", num_states)
+    _checks.check_positive_int("num_actions", num_actions)
     return jnp.full((num_states, num_actions), 1.0 / num_actions, dtype=dtype)
 
 
 def deterministic_policy(actions: Any, num_actions: int, dtype: Any = None) -> jax.Array:
     """``[S, A]`` one-hot policy from ``actions[S]`` (integer action per state)."""
+    _checks.check_positive_int("num_actions", num_actions)
+    if _checks.is_concrete(actions):
+        a = np.asarray(actions)
+        if a.dtype.kind not in "iu" or a.ndim != 1 or (a < 0).any() or (a >= num_actions).any():
+            raise ValueError(f"argument 'actions' must be a [S] integer array in [0, {num_actions}); got {a.tolist()!r:.80}")
     return jax.nn.one_hot(jnp.asarray(actions), num_actions, dtype=dtype)
 
 
 def check_policy(name: str, pi: Any, mdp: FiniteMDP) -> None:
     """Validates a policy ``pi[S, A]`` against ``mdp`` (shape and distribution)."""
+    check_mdp(mdp)
     if tuple(np.shape(pi)) != (mdp.num_states, mdp.num_actions):
         raise ValueError(
             f"argument '{name}' must be a policy of shape ({mdp.num_states}, {mdp.num_actions}); got {tuple(np.shape(pi))}"
@@ -164,11 +180,16 @@ def check_policy(name: str, pi: Any, mdp: FiniteMDP) -> None:
     _checks.check_distribution(name, pi, axis=-1)
 
 
+def check_mdp(mdp: Any, name: str = "mdp") -> None:
+    _checks.check_type(name, mdp, FiniteMDP, "a FiniteMDP (build one with ecjax.dp.finite_mdp)")
+
+
 def assert_mdp_shapes(mdp: FiniteMDP) -> None:
     """Static shape consistency of an MDP built by hand (``FiniteMDP(...)`` skips :func:`finite_mdp`'s checks).
 
     Raises ``ValueError`` naming the field; works on batched MDPs too (leading axes must agree).
     """
+    check_mdp(mdp)
     S, A = mdp.r.shape[-2:]
     lead = mdp.r.shape[:-2]
     for name, want in (("P", (*lead, S, A, S)), ("terminal", (*lead, S)), ("p0", (*lead, S))):

@@ -13,8 +13,16 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from ecjax import _checks
 from ecjax._numerics import ordered_dot
-from ecjax.dp.mdp import FiniteMDP
+from ecjax.dp.mdp import FiniteMDP, check_mdp, check_policy
+
+
+def _check_v(mdp: FiniteMDP, v, name: str = "v") -> None:
+    check_mdp(mdp)
+    if tuple(jnp.shape(v))[-1:] != (mdp.r.shape[-2],):
+        raise ValueError(f"argument '{name}' must be a value function of shape (S,) = ({mdp.r.shape[-2]},); "
+                         f"got shape {tuple(jnp.shape(v))}")
 
 
 def r_pi(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
@@ -29,6 +37,7 @@ def P_pi(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
 
 def q_backup(mdp: FiniteMDP, v: jax.Array) -> jax.Array:
     """``[S, A]`` one-step look-ahead q(s,a) = r(s,a) + γ Σ_s' P(s'|s,a) v(s')."""
+    _check_v(mdp, v)
     return mdp.r + mdp.gamma * ordered_dot(mdp.P, v)
 
 
@@ -68,6 +77,7 @@ def greedy_policy(q: jax.Array, tol: float = 0.0, tie: str = "first") -> jax.Arr
         ``"uniform"`` (the uniform distribution over the greedy set; a
         member of the convex hull of G, so optimal whenever G's members are).
     """
+    _checks.check_range("tol", tol, 0.0, float("inf"))
     mask = greedy_set(q, tol)
     A = q.shape[-1]
     if tie == "uniform":
@@ -107,6 +117,7 @@ def solve_discounted(M: jax.Array, b: jax.Array) -> jax.Array:
 
 def policy_evaluation(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
     """Exact ``v^π = (I - γ P^π)^{-1} r^π`` by a linear solve, ``[S]``."""
+    check_policy("pi", pi, mdp)
     return solve_discounted(mdp.gamma * P_pi(mdp, pi), r_pi(mdp, pi))
 
 
@@ -143,6 +154,8 @@ def solve(mdp: FiniteMDP, max_iterations: int = 1000) -> Solution:
     which for a finite MDP happens after finitely many steps, and returns the
     exact v* (to the precision of the linear solve) with its residual.
     """
+    check_mdp(mdp)
+    _checks.check_positive_int("max_iterations", max_iterations)
     S, A = mdp.num_states, mdp.num_actions
     dtype = mdp.r.dtype
     # Relative tolerance on "still greedy": enough to ignore round-off, far below any real gap.
@@ -194,8 +207,12 @@ def value_iteration(
     ``tol * γ / (1 - γ)``.  Returns ``(v, iterations)``.  Any γ-contraction on
     ``[S]`` with signature ``operator(mdp, v)`` works (e.g. a surrogate operator).
     """
+    check_mdp(mdp)
+    _checks.check_range("tol", tol, 0.0, float("inf"), lo_open=True)
+    _checks.check_positive_int("max_iterations", max_iterations)
     op = bellman if operator is None else operator
     v0 = jnp.zeros(mdp.num_states, mdp.r.dtype) if v0 is None else v0
+    _check_v(mdp, v0, "v0")
 
     def cond(c):
         _, res, it = c

@@ -101,7 +101,12 @@ def action_grid(low: Any, high: Any, num: int | tuple[int, ...]) -> np.ndarray:
     """``[A, d]`` tensor grid of ``num`` points per dimension over the box (ends included)."""
     low = np.atleast_1d(np.asarray(low, np.float64))
     high = np.atleast_1d(np.asarray(high, np.float64))
-    nums = (num,) * low.shape[0] if isinstance(num, int) else tuple(num)
+    nums = (num,) * low.shape[0] if isinstance(num, (int, np.integer)) else tuple(num)
+    if len(nums) != low.shape[0] or any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1
+                                        for n in nums):
+        raise ValueError(f"argument 'num' must be an integer >= 1, or one per action dimension; got {num!r}")
+    if low.shape != high.shape or (low > high).any():
+        raise ValueError(f"arguments 'low' and 'high' must have one shape with low <= high; got {low}, {high}")
     axes = [np.linspace(l, h, n) for l, h, n in zip(low, high, nums)]
     return np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=-1)
 
@@ -121,6 +126,9 @@ def gaussian_box_quadrature_1d(
     (mass 1-Φ((high-a)/σ)) and the point ``a`` itself (weight 1 iff σ = 0).
     The weights sum to one (normalised to absorb the truncation beyond ``width``·σ).
     """
+    _checks.check_positive_int("num_nodes", num_nodes)
+    _checks.check_range("sigma", sigma, 0.0, np.inf)
+    _checks.check_range("width", width, 0.0, np.inf, lo_open=True)
     x, w = np.polynomial.legendre.leggauss(num_nodes)
     dtype = a.dtype
     x, w = jnp.asarray(x, dtype), jnp.asarray(w, dtype)
@@ -235,6 +243,7 @@ def bellman_sigma(msigma: FiniteMDP, v: jax.Array) -> jax.Array:
 
 def sigma_optimal(cmdp: ContinuousActionMDP, actions: jax.Array, sigma: jax.Array, num_nodes: int = 48) -> SigmaSolution:
     """Solves ``M_σ`` exactly on the grid ``actions[A, d]``; returns v*_σ and μ*_σ."""
+    _checks.check_positive_int("num_nodes", num_nodes)
     actions = jnp.asarray(actions, cmdp.low.dtype)
     sol = bm.solve(sigma_surrogate(cmdp, actions, sigma, num_nodes))
     idx = jnp.argmax(sol.pi, axis=-1)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 from flax import struct
 
+from ecjax import _checks
 from ecjax.dp.mdp import FiniteMDP, finite_mdp
 
 UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
@@ -101,6 +102,9 @@ def t_cliff_walking(
     c0, c1 = corridor
     if not (1 <= c0 <= c1 <= W - 2):
         raise ValueError(f"argument 'corridor' must satisfy 1 <= first <= last <= {W - 2}; got {corridor}")
+    if any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) or not 0 <= c < W for c in green_cols):
+        raise ValueError(f"argument 'green_cols' must hold column indices in [0, {W}); got {green_cols}")
+    _checks.check_range("gamma", gamma, 0.0, 1.0, hi_open=True)
     if green_reward is None:
         green_reward = 0.01 * (1.0 - gamma)
     barrier = {(r, c) for r in range(H - 2) for c in range(c0, c1 + 1)}

@@ -13,7 +13,8 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from ecjax.dp.mdp import FiniteMDP
+from ecjax import _checks
+from ecjax.dp.mdp import FiniteMDP, check_mdp
 
 
 @struct.dataclass
@@ -29,6 +30,8 @@ class EnvParams(environment.EnvParams):
 
 class FiniteMDPEnv(environment.Environment[EnvState, EnvParams]):
     def __init__(self, mdp: FiniteMDP, name: str = "FiniteMDP", max_steps_in_episode: int = 200):
+        check_mdp(mdp)
+        _checks.check_positive_int("max_steps_in_episode", max_steps_in_episode)
         super().__init__()
         self.mdp = mdp
         self._name = name

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import jax.numpy as jnp
 
+from ecjax import _checks
 from ecjax.dp.mdp import FiniteMDP, finite_mdp
 from ecjax.dp.sigma import ContinuousActionMDP, continuous_action_mdp
 
@@ -64,6 +65,7 @@ def tight_sensitivity(gamma: float = 0.9, delta: float = 0.1, dtype=np.float64) 
     every action is greedy for it; the member "always a0" of G(v̂) has
     ‖v*_α - v^{π^α(π̂, π0)}‖ = 2(1-α)γδ/(1-γ), the sensitivity bound.
     """
+    _checks.check_range("delta", delta, 0.0, np.inf)
     gd = gamma * delta
     P = np.zeros((2, 2, 2))
     r = np.zeros((2, 2))

@@ -37,7 +37,7 @@ class Axis:
 def axis(name: str, values: Any, labels: Sequence[str] | None = None) -> Axis:
     """Builds an :class:`Axis`, refusing empty axes and mismatched labels."""
     if not isinstance(name, str) or not name:
-        raise ValueError(f"axis name must be a non-empty string; got {name!r}")
+        raise ValueError(f"argument 'name' (an axis name) must be a non-empty string; got {name!r}")
     vals = np.asarray(values)
     if vals.ndim == 0:
         vals = vals[None]
@@ -48,7 +48,7 @@ def axis(name: str, values: Any, labels: Sequence[str] | None = None) -> Axis:
     if labels is not None:
         labels = tuple(str(l) for l in labels)
         if len(labels) != vals.shape[0]:
-            raise ValueError(f"grid axis '{name}' has {vals.shape[0]} values but {len(labels)} labels")
+            raise ValueError(f"argument 'labels': grid axis '{name}' has {vals.shape[0]} values but {len(labels)} labels")
     return Axis(name, vals, labels)
 
 
@@ -66,7 +66,7 @@ def zipped(*axes: Axis, **named: Any) -> Zip:
         raise ValueError("zipped() needs at least one axis")
     lengths = {a.name: len(a) for a in all_axes}
     if len(set(lengths.values())) != 1:
-        raise ValueError(f"zipped axes must have equal lengths; got {lengths}")
+        raise ValueError(f"arguments of zipped() (axes zipped together) must have equal lengths; got {lengths}")
     return Zip(tuple(all_axes))
 
 

@@ -41,11 +41,12 @@ def _sha(obj: Any) -> str:
 class ChunkStore:
     """The finished chunks of one sweep under ``path`` (see the module docstring)."""
 
-    def __init__(self, path: str | os.PathLike, fp: dict[str, Any], restart: bool = False):
+    def __init__(self, path: str | os.PathLike, fp: dict[str, Any], restart: bool = False, writer: bool = True):
         self.path = Path(path)
         self.chunks = self.path / "chunks"
         self.manifest = self.path / "sweep.json"
         self.sha = _sha(fp)
+        self.writer = writer  # in a multi-process sweep only process 0 writes; the others read
         old = json.loads(self.manifest.read_text()) if self.manifest.exists() else None
         if old is not None and old.get("sha") != self.sha:
             if not restart:
@@ -53,17 +54,19 @@ class ChunkStore:
                     f"argument 'resume': {self.path} holds chunks of a different sweep (fingerprint "
                     f"{old.get('sha', '?')[:12]}, this one {self.sha[:12]}: run, config, grid, seeds, settings "
                     "or package versions changed); pass restart=True to discard them and start over")
-            for f in self.chunks.glob("*.npz"):
+            for f in self.chunks.glob("*.npz") if writer else ():
                 f.unlink()
             old = None
         self.widths: dict[str, int] = dict(old.get("widths", {})) if old else {}
         self.fp = fp
         # Leftover temporaries of a killed run are never results: remove them.
-        for f in self.chunks.glob(".*.tmp"):
+        for f in self.chunks.glob(".*.tmp") if writer else ():
             f.unlink()
         self._write_manifest()
 
     def _write_manifest(self) -> None:
+        if not self.writer:
+            return
         body = {"sha": self.sha, "widths": self.widths, "fingerprint": self.fp}
         _atomic_write(self.manifest, lambda f: f.write(json.dumps(body, indent=1, default=str).encode()))
 
@@ -86,6 +89,9 @@ class ChunkStore:
             return {k: z[k] for k in z.files}
 
     def save(self, group: int, start: int, width: int, flat: dict[str, np.ndarray]) -> None:
+        if not self.writer:
+            return
+
         def write(f):
             buf = io.BytesIO()
             np.savez(buf, **flat)

@@ -181,6 +181,8 @@ def save(
 def load(path: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Reads back ``(table, metadata)`` from a folder written by :func:`save`."""
     path = Path(path)
+    if not (path / "table.parquet").is_file() or not (path / "metadata.json").is_file():
+        raise ValueError(f"argument 'path': {path} holds no sweep results (table.parquet and metadata.json)")
     table = pd.read_parquet(path / "table.parquet")
     meta = json.loads((path / "metadata.json").read_text())
     return table, meta

@@ -33,7 +33,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ecjax.sweeps import memory
+from ecjax.sweeps import distributed, memory
+from ecjax.sweeps.progress import Progress, reporting
 from ecjax.sweeps.resume import ChunkStore, fingerprint
 from ecjax.sweeps.grid import Grid, as_grid, point_hash
 from ecjax.sweeps.result import SweepResult
@@ -77,6 +78,8 @@ def _seeds(seeds: int | Sequence[int]) -> np.ndarray:
         if seeds < 1:
             raise ValueError(f"argument 'seeds' must be >= 1 (a count) or a list of seeds; got {seeds}")
         return np.arange(int(seeds), dtype=np.int64)
+    if isinstance(seeds, (str, bytes, float)) or not hasattr(seeds, "__iter__"):
+        raise ValueError(f"argument 'seeds' must be a count >= 1 or a list of seeds; got {seeds!r}")
     arr = np.asarray(list(seeds))
     if arr.size == 0:
         raise ValueError("argument 'seeds' is empty; give a count >= 1 or a list of non-negative integers")
@@ -158,7 +161,9 @@ def sweep(
         runs its block of agents as one device would).  ``None``: the default device; ``"all"``:
         every local device; an int: that many local devices; or a list of devices.  On a CPU,
         ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set before JAX starts) makes N
-        host devices, one thread each.  Each device's block holds at least two agents.
+        host devices, one thread each.  Each device's block holds at least two agents.  After
+        ``jax.distributed.initialize`` (several processes or hosts), ``None`` and ``"all"`` mean every
+        device of every process (:mod:`ecjax.sweeps.distributed`).
       memory_budget: bytes one compiled call may use (an int, or ``"8GiB"``, ``"500MB"``); default
         half the memory available now.  Before compiling, one agent's memory is estimated from its
         jaxpr (:mod:`ecjax.sweeps.memory`); agents that would not fit in one call run in chunks of
@@ -172,7 +177,9 @@ def sweep(
         re-running the same sweep after it was killed loads them and runs only the rest, and ends
         with the rows of an uninterrupted run.  A different sweep (config, grid, seeds, settings or
         package versions) is refused there unless ``restart=True``, which discards the old chunks.
-      progress: a progress bar over the chunks (agents done, agents per second, ETA).
+      progress: a progress bar over agent-steps (rate, ETA), fed from inside the jitted loop by the
+        learners' :func:`ecjax.sweeps.progress.tick` (a host callback a few dozen times per run, that
+        changes no result); over agents, chunk by chunk, for a ``run`` that does not tick.
       pad_to: run every compiled call at exactly this width, padding with copies of the last agent:
         an agent re-run alone at its original chunk width runs the same program, so it matches its
         row bitwise for the deep learners too (``ecjax rerun``).
@@ -185,8 +192,17 @@ def sweep(
       ValueError: unknown axis names, empty or mismatched axes, values that fail
         ``config.check()``, or bad seeds; raised before anything is compiled.
     """
+    if not callable(run):
+        raise TypeError(f"argument 'run' must be a function run(config, key) -> metrics; got {type(run).__name__}")
     g = as_grid(grid)
     seeds_arr = _seeds(seeds)
+    if not isinstance(progress, bool):
+        raise ValueError(f"argument 'progress' must be True or False; got {progress!r}")
+    if resume is not None and os.path.exists(resume) and not os.path.isdir(resume):
+        raise ValueError(f"argument 'resume' must be a folder; {resume} is a file")
+    if step_axes is not None and (not isinstance(step_axes, Mapping)
+                                  or any(np.ndim(v) != 1 for v in step_axes.values())):
+        raise ValueError("argument 'step_axes' must map metric names to 1-d arrays of steps")
     if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer))
                                    or batch_size < 2):
         raise ValueError(f"argument 'batch_size' must be None or an integer >= 2; got {batch_size!r}")
@@ -197,7 +213,8 @@ def sweep(
         if n not in g.names:
             raise ValueError(f"argument 'split_axes' names '{n}', which is not a grid axis ({list(g.names)})")
     mesh = _mesh(devices)
-    budget = memory.parse_budget(memory_budget)
+    # Every process of a multi-process sweep must plan the same chunks: process 0's budget is used.
+    budget = distributed.same_everywhere(memory.parse_budget(memory_budget))
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer))
                                    or chunk_size < 2):
         raise ValueError(f"argument 'chunk_size' must be None or an integer >= 2; got {chunk_size!r}")
@@ -210,7 +227,9 @@ def sweep(
     if resume is not None:
         settings = {"common_random_numbers": list(common_random_numbers), "split_axes": list(split_axes),
                     "batch_size": batch_size, "chunk_size": chunk_size, "devices": 1 if mesh is None else mesh.size}
-        store = ChunkStore(resume, fingerprint(run, config, g.describe(), seeds_arr, settings), restart=restart)
+        store = ChunkStore(resume, fingerprint(run, config, g.describe(), seeds_arr, settings), restart=restart,
+                           writer=distributed.is_writer())
+        distributed.barrier("ecjax.sweep.resume")  # process 0 has set the folder up before anyone reads it
 
     P, n_seeds = g.size, seeds_arr.size
     N = P * n_seeds
@@ -220,7 +239,8 @@ def sweep(
     key_names = [n for n in g.names if n not in set(common_random_numbers)]
     hashes_pt = np.array([point_hash(key_names, [pts[n][i] for n in key_names]) for i in range(P)], dtype=np.int64)
     row_hash = np.repeat(hashes_pt, n_seeds)
-    keys = agent_keys(row_seeds, row_hash)
+    # Raw key data (uint32 [N, 2]): plain arrays travel to other processes' devices; `one` wraps them.
+    keys = np.asarray(jax.random.key_data(agent_keys(row_seeds, row_hash)))
 
     static_names = [n for n in g.names if _is_static(config, n) or n in split_axes]
     traced_names = [n for n in g.names if n not in static_names]
@@ -239,11 +259,7 @@ def sweep(
     chunks = chunks_run = 0
     plan: list[dict[str, int]] = []
     pieces: list[tuple[np.ndarray, Any]] = []
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=N, unit="agent", desc=name or "sweep", smoothing=0.0)
+    bar = Progress(N, name or "sweep", show=distributed.is_writer()) if progress else None
     for gi, rows in enumerate(groups.values()):
         rows = np.asarray(rows)
         cfg = config
@@ -251,15 +267,16 @@ def sweep(
             cfg = _set(cfg, n, _cast_like(_get(config, n), row_vals[n][rows[0]]))
         batched = {n: jnp.asarray(row_vals[n][rows], dtype=jnp.asarray(_get(config, n)).dtype) for n in traced_names}
 
-        def one(c, vals, key):
+        def one(c, vals, key_data):
             for n, v in vals.items():
                 c = _set(c, n, v)
-            return run(c, key)
+            return run(c, jax.random.wrap_key_data(key_data))
 
         n = rows.size
         D = 1 if mesh is None else mesh.size
         one_vals = jax.tree.map(lambda v: v[0], batched)
-        per_agent = memory.agent_bytes(one, cfg, one_vals, keys[rows[0]])
+        with reporting(bar):  # tracing declares the learner's steps to the progress bar
+            per_agent = memory.agent_bytes(one, cfg, one_vals, keys[rows[0]])
         stored = store.width(gi) if store is not None else None
         stored = pad_to if pad_to is not None else stored
         if stored is not None:  # resuming (the first run's widths) or padding to a given width
@@ -267,17 +284,20 @@ def sweep(
             bs = None if batch_size is None or batch_size >= width // D else batch_size
         else:
             width, bs = _chunk_width(n, D, batch_size, chunk_size, per_agent, budget)
+        per_callback = bs or width // D  # agents behind one progress callback: a device's block, or a slice
 
         def chunk_args(start, width):
             chunk = rows[start:start + width]
             # Pad to the chunk width (>= 2 agents per device, a multiple of the slice) with copies of the last one.
             pad = np.concatenate([np.arange(chunk.size), np.full(width - chunk.size, chunk.size - 1)])
-            return chunk, (cfg, jax.tree.map(lambda v: v[start:start + width][pad], batched), keys[chunk][pad])
+            return chunk, distributed.place(
+                (cfg, jax.tree.map(lambda v: v[start:start + width][pad], batched), keys[chunk][pad]), mesh)
 
         def compile_for(width, bs):
             nonlocal compile_s
             tc = time.perf_counter()
-            compiled = jax.jit(_sharded(_batched(one, bs), mesh)).lower(*chunk_args(0, width)[1]).compile()
+            with reporting(bar):
+                compiled = jax.jit(_sharded(_batched(one, bs), mesh)).lower(*chunk_args(0, width)[1]).compile()
             compile_s += time.perf_counter() - tc
             return compiled, _xla_bytes(compiled)
 
@@ -294,23 +314,28 @@ def sweep(
                     break
                 width, bs = new_width, new_bs
                 compiled, xla_bytes = compile_for(width, bs)
+            per_callback = bs or width // D
+            distributed.check_same(width, "chunk width")
         if store is not None:
             store.set_width(gi, width)
         for start in range(0, n, width):
             chunk, args = chunk_args(start, width)
             flat = store.load(gi, start, width) if store is not None else None
-            if flat is None:
+            loaded = flat is not None
+            if not loaded:
+                if bar is not None:
+                    bar.start_chunk(chunk.size, width, per_callback)
                 tr = time.perf_counter()
-                out = jax.block_until_ready(compiled(*args))
+                out = distributed.gather(jax.block_until_ready(compiled(*args)))
                 run_s += time.perf_counter() - tr
                 flat = {k: v[: chunk.size] for k, v in _flatten(out).items()}
                 if store is not None:
                     store.save(gi, start, width, flat)
                 chunks_run += 1
+            if bar is not None:
+                bar.end_chunk(chunk.size, ran=not loaded)
             pieces.append((chunk, flat))
             chunks += 1
-            if bar is not None:
-                bar.update(chunk.size)
         plan.append({"agents": int(n), "chunk_width": int(width), "agent_bytes_estimate": int(per_agent),
                      "xla_agent_bytes": None if xla_bytes is None else int(-(-xla_bytes // width))})
 
@@ -367,6 +392,11 @@ def _chunk_width(n: int, D: int, batch_size: int | None, chunk_size: int | None,
 
 def _mesh(devices) -> Any:
     """A one-axis ("agents") mesh over the requested devices, or ``None`` for the default device."""
+    if distributed.multi():  # jax.distributed: one mesh over every process's devices
+        if devices not in (None, "all"):
+            raise ValueError(f"argument 'devices': a multi-process sweep ({jax.process_count()} processes) spans "
+                             f"every process's devices; pass None or 'all'; got {devices!r}")
+        return jax.sharding.Mesh(np.asarray(jax.devices()), ("agents",))
     if devices is None:
         return None
     local = jax.local_devices()

@@ -23,10 +23,11 @@ from flax import struct
 
 from ecjax import _checks
 from ecjax._numerics import ordered_dot, ordered_sum
+from ecjax.sweeps import progress
 from ecjax import criterion as crit
 from ecjax.dp import alpha as al
 from ecjax.dp import operators as bm
-from ecjax.dp.mdp import FiniteMDP, assert_mdp_shapes, check_policy
+from ecjax.dp.mdp import FiniteMDP, assert_mdp_shapes, check_mdp, check_policy
 
 
 @struct.dataclass
@@ -136,10 +137,12 @@ class QLearningConfig:
 
 def qlearning_config(mdp: FiniteMDP, alpha=0.3, pi0=None, criterion="standard", **kw) -> QLearningConfig:
     """Builds a checked :class:`QLearningConfig`; ``alpha`` a scalar or an ``[S]`` map, ``pi0`` default uniform."""
+    check_mdp(mdp)
+    _checks.check_numbers(pi0=pi0, **{k: v for k, v in kw.items() if k in ("lr", "lr_power", "q_init", "betas")})
     S, A = mdp.num_states, mdp.num_actions
     dtype = mdp.r.dtype
     pi0 = jnp.full((S, A), 1.0 / A, dtype) if pi0 is None else jnp.asarray(pi0, dtype)
-    a = np.asarray(alpha, np.float64)
+    a = _checks._np(alpha, "alpha")
     if a.shape not in ((), (S,)):
         raise ValueError(f"argument 'alpha' must be a scalar or a state map of shape ({S},); got shape {a.shape}")
     check_policy("pi0", pi0, mdp)
@@ -331,6 +334,7 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
 
     def chunk(state, c):
         u = jax.random.uniform(jax.random.fold_in(k_run, c), (C, 2), dtype=mdp.r.dtype)
+        progress.tick((c + 1) * C, cfg.num_steps, C)  # traces nothing unless a sweep shows progress
         return jax.lax.scan(lambda st, ui: step(cfg, st, ui), state, u)
 
     def block(state, b):

@@ -1,0 +1,40 @@
+"""Run by tests/test_reproducibility.py in fresh processes: the families' sweeps on several devices.
+
+Usage:
+  python tests/scripts/spmd_check.py OUT devices N          N forced host devices in this process
+  python tests/scripts/spmd_check.py OUT process I N PORT   process I of N, on loopback (jax.distributed)
+
+Writes OUT/<family>.npz (the sweep's metrics) from process 0, and OUT/info.json.
+"""
+
+import json
+import os
+import sys
+from pathlib import Path
+
+out, mode = Path(sys.argv[1]), sys.argv[2]
+if mode == "devices":
+    os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={int(sys.argv[3])}"
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)  # as tests/conftest.py: the parent compares in the same precision
+if mode == "process":
+    pid, n, port = int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
+    jax.distributed.initialize(coordinator_address=f"127.0.0.1:{port}", num_processes=n, process_id=pid)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from families import FAMILIES, flat, run  # noqa: E402
+
+writer = jax.process_index() == 0
+out.mkdir(parents=True, exist_ok=True)
+for fam in FAMILIES:
+    # the tabular sweep also goes through a resume folder: in several processes only process 0 writes there
+    res = run(fam, devices="all", resume=out / "resume" if fam == "tabular" else None)
+    if writer:
+        np.savez(out / f"{fam}.npz", **flat(res))
+if writer:
+    info = {"processes": jax.process_count(), "devices": len(jax.devices()), "local": len(jax.local_devices()),
+            "resume_chunks": len(list((out / "resume" / "chunks").glob("*.npz")))}
+    (out / "info.json").write_text(json.dumps(info))

@@ -1,0 +1,186 @@
+"""The bad-input battery: every public entry point, wrong types, ranges and shapes.
+
+Each case must raise a ``ValueError`` or ``TypeError`` whose message names the argument, before any work,
+and leave the working directory (where results would go) empty.  The experiment scripts refuse bad
+flags the same way (argparse's exit status 2).
+"""
+
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ecjax import dp
+from ecjax.deep import ddpg, ddqn, replay
+from ecjax.dp import sigma as sg
+from ecjax.envs import cliff, control, gym
+from ecjax.envs import paper_examples as pe
+from ecjax.envs.finite_env import FiniteMDPEnv
+from ecjax.sweeps import axis, grid, load, save, sweep, zipped
+from ecjax.tabular import qlearning as ql
+
+P = np.full((3, 2, 3), 1 / 3); R = np.zeros((3, 2))
+M = dp.finite_mdp(P, R, 0.9)
+PI = dp.uniform_policy(3, 2)
+V = jnp.zeros(3)
+CLIFF, LAYOUT = cliff.t_cliff_walking()
+QCFG = ql.qlearning_config(CLIFF, num_steps=1000, eval_every=500, max_episodes=2)
+toy = lambda c, k: jax.random.uniform(k)
+
+CASES = [
+ # --- dp: building MDPs
+ ("finite_mdp P shape", lambda: dp.finite_mdp(np.ones((3, 2)), R, 0.9), "P"),
+ ("finite_mdp P not stochastic", lambda: dp.finite_mdp(P * 2, R, 0.9), "P"),
+ ("finite_mdp P negative", lambda: dp.finite_mdp(np.where(P > 0, -P, 0) + np.eye(3)[None].transpose(1,0,2)[:, :1].repeat(2, 1) * 1, R, 0.9), "P"),
+ ("finite_mdp r shape", lambda: dp.finite_mdp(P, np.zeros((2, 2)), 0.9), "r"),
+ ("finite_mdp r nan", lambda: dp.finite_mdp(P, np.full((3, 2), np.nan), 0.9), "r"),
+ ("finite_mdp gamma 1", lambda: dp.finite_mdp(P, R, 1.0), "gamma"),
+ ("finite_mdp gamma str", lambda: dp.finite_mdp(P, R, "0.9"), "gamma"),
+ ("finite_mdp terminal shape", lambda: dp.finite_mdp(P, R, 0.9, terminal=[True]), "terminal"),
+ ("finite_mdp p0 sum", lambda: dp.finite_mdp(P, R, 0.9, p0=[0.5, 0.5, 0.5]), "p0"),
+ ("random_mdp states 0", lambda: dp.random_mdp(jax.random.key(0), 0, 2), "num_states"),
+ ("random_mdp gamma", lambda: dp.random_mdp(jax.random.key(0), 3, 2, gamma=1.5), "gamma"),
+ ("random_mdp branching", lambda: dp.random_mdp(jax.random.key(0), 3, 2, branching=5), "branching"),
+ ("uniform_policy 0", lambda: dp.uniform_policy(0, 2), "num_states"),
+ ("deterministic_policy range", lambda: dp.deterministic_policy([0, 5, 1], 2), "actions"),
+ # --- dp: operators and solvers
+ ("solve not mdp", lambda: dp.solve("mdp"), "mdp"),
+ ("solve max_iterations", lambda: dp.solve(M, max_iterations=0), "max_iterations"),
+ ("policy_evaluation pi shape", lambda: dp.policy_evaluation(M, np.ones((2, 2)) / 2), "pi"),
+ ("policy_evaluation pi not dist", lambda: dp.policy_evaluation(M, np.ones((3, 2))), "pi"),
+ ("bellman v shape", lambda: dp.bellman(M, jnp.zeros(4)), "v"),
+ ("greedy_policy tie", lambda: dp.greedy_policy(jnp.zeros((3, 2)), tie="random"), "tie"),
+ ("greedy_policy tol", lambda: dp.greedy_policy(jnp.zeros((3, 2)), tol=-1.0), "tol"),
+ ("value_iteration tol", lambda: dp.value_iteration(M, tol=-1.0), "tol"),
+ ("alpha_optimal alpha range", lambda: dp.alpha_optimal(M, 1.5, PI), "alpha"),
+ ("alpha_optimal alpha shape", lambda: dp.alpha_optimal(M, np.zeros(5), PI), "alpha"),
+ ("alpha_optimal pi0 shape", lambda: dp.alpha_optimal(M, 0.1, np.ones((3, 3)) / 3), "pi0"),
+ ("alpha_surrogate pi0 not dist", lambda: dp.alpha_surrogate(M, 0.1, np.ones((3, 2))), "pi0"),
+ ("mixture_value pi", lambda: dp.mixture_value(M, np.ones((3, 2)), 0.1, PI), "pi"),
+ ("explore_value q shape", lambda: dp.explore_value(jnp.zeros((3, 5)), 0.1, PI), "q"),
+ # --- dp: bounds
+ ("alpha_bias_bound alpha", lambda: dp.alpha_bias_bound(1.0, 2.0, 0.9), "alpha"),
+ ("alpha_bias_bound gamma", lambda: dp.alpha_bias_bound(1.0, 0.1, 1.0), "gamma"),
+ ("alpha_sensitivity_bound delta", lambda: dp.alpha_sensitivity_bound(0.1, 0.9, -1.0), "delta"),
+ ("sigma_bias_bound sigma", lambda: dp.sigma_bias_bound(1.0, 1.0, 1.0, 0.9, -0.1), "sigma"),
+ ("sigma_sensitivity_bound gamma", lambda: dp.sigma_sensitivity_bound(1.2, 0.1, 0.0, 0.0, 0.1), "gamma"),
+ # --- dp: continuous actions
+ ("continuous_action_mdp low>high", lambda: sg.continuous_action_mdp(lambda s, a: 0.0, lambda s, a: s, 3, 1.0, -1.0, 0.9), "low"),
+ ("action_grid num", lambda: sg.action_grid(-1.0, 1.0, 0), "num"),
+ ("gaussian_box_quadrature_1d sigma", lambda: sg.gaussian_box_quadrature_1d(jnp.zeros(()), -1.0, jnp.asarray(-1.0), jnp.asarray(1.0)), "sigma"),
+ ("sigma_optimal sigma", lambda: sg.sigma_optimal(pe.no_improvement_continuous(), sg.action_grid(-8, 8, 5), -1.0), "sigma"),
+ ("sigma_optimal num_nodes", lambda: sg.sigma_optimal(pe.no_improvement_continuous(), sg.action_grid(-8, 8, 5), 0.1, num_nodes=0), "num_nodes"),
+ # --- envs
+ ("t_cliff_walking gamma", lambda: cliff.t_cliff_walking(gamma=1.0), "gamma"),
+ ("t_cliff_walking corridor", lambda: cliff.t_cliff_walking(corridor=(0, 8)), "corridor"),
+ ("t_cliff_walking green_cols", lambda: cliff.t_cliff_walking(green_cols=(99,)), "green_cols"),
+ ("tight_sensitivity delta", lambda: pe.tight_sensitivity(delta=-1.0), "delta"),
+ ("control.make name", lambda: control.make("hopper_typo"), "env"),
+ ("control.make backend", lambda: control.make("inverted_pendulum", backend="physx"), "backend"),
+ ("gym.make name", lambda: gym.make("Pong-MinAtar"), "env"),
+ ("FiniteMDPEnv mdp", lambda: FiniteMDPEnv("mdp"), "mdp"),
+ # --- tabular learner
+ ("qlearning_config lr", lambda: ql.qlearning_config(CLIFF, lr=0.0), "lr"),
+ ("qlearning_config alpha range", lambda: ql.qlearning_config(CLIFF, alpha=1.5), "alpha"),
+ ("qlearning_config alpha shape", lambda: ql.qlearning_config(CLIFF, alpha=np.zeros(3)), "alpha"),
+ ("qlearning_config criterion", lambda: ql.qlearning_config(CLIFF, criterion="greedy"), "criterion"),
+ ("qlearning_config eval_every", lambda: ql.qlearning_config(CLIFF, num_steps=1000, eval_every=300), "eval_every"),
+ ("qlearning_config num_steps type", lambda: ql.qlearning_config(CLIFF, num_steps=1000.5, eval_every=500), "num_steps"),
+ ("qlearning_config pi0", lambda: ql.qlearning_config(CLIFF, pi0=np.ones((3, 2))), "pi0"),
+ ("qlearning_config max_episodes", lambda: ql.qlearning_config(CLIFF, max_episodes=0), "max_episodes"),
+ ("qlearning_config mdp", lambda: ql.qlearning_config("cliff"), "mdp"),
+ # --- deep learners
+ ("ddqn_config env", lambda: ddqn.ddqn_config("Pong-MinAtar"), "env"),
+ ("ddqn_config alpha", lambda: ddqn.ddqn_config("CartPole-v1", alpha=1.5), "alpha"),
+ ("ddqn_config alpha type", lambda: ddqn.ddqn_config("CartPole-v1", alpha="0.1"), "alpha"),
+ ("ddqn_config num_envs", lambda: ddqn.ddqn_config("CartPole-v1", num_envs=0), "num_envs"),
+ ("ddqn_config network", lambda: ddqn.ddqn_config("CartPole-v1", network="transformer"), "network"),
+ ("ddqn_config unknown kw", lambda: ddqn.ddqn_config("CartPole-v1", learning_rate=1e-3), "learning_rate"),
+ ("ddpg_config env", lambda: ddpg.ddpg_config("hopper_typo"), "env"),
+ ("ddpg_config sigma", lambda: ddpg.ddpg_config("quadratic_bandit", sigma=-0.1), "sigma"),
+ ("ddpg_config criterion", lambda: ddpg.ddpg_config("quadratic_bandit", criterion="surrogat"), "criterion"),
+ ("ddpg_config tau", lambda: ddpg.ddpg_config("quadratic_bandit", tau=1.5), "tau"),
+ ("ddpg_config hidden", lambda: ddpg.ddpg_config("quadratic_bandit", hidden=(0,)), "hidden"),
+ ("ddpg_config backend", lambda: ddpg.ddpg_config("inverted_pendulum", backend="physx"), "backend"),
+ ("ddpg_config unknown kw", lambda: ddpg.ddpg_config("quadratic_bandit", learning_rate=1e-3), "learning_rate"),
+ ("replay init capacity", lambda: replay.init({"x": jnp.zeros(2)}, 0), "capacity"),
+ ("replay sample batch", lambda: replay.sample(replay.init({"x": jnp.zeros(2)}, 4), jax.random.key(0), 0), "batch_size"),
+ # --- sweeps
+ ("axis empty", lambda: axis("alpha", []), "alpha"),
+ ("axis labels", lambda: axis("alpha", [0.1, 0.2], labels=["a"]), "labels"),
+ ("axis name", lambda: axis("", [0.1]), "name"),
+ ("zipped lengths", lambda: zipped(alpha=[0.1, 0.2], lr=[0.1]), "zipped"),
+ ("grid duplicate", lambda: grid(axis("alpha", [0.1]), alpha=[0.2]), "alpha"),
+ ("sweep run not callable", lambda: sweep("train", QCFG, None, seeds=2), "run"),
+ ("sweep unknown axis", lambda: sweep(ql.train, QCFG, grid(gama=[0.9]), seeds=2), "gama"),
+ ("sweep axis shape", lambda: sweep(ql.train, QCFG, grid(alpha=[0.1]), seeds=2), "alpha"),
+ ("sweep value range", lambda: sweep(ql.train, QCFG, grid(lr=[0.1, -1.0]), seeds=2), "lr"),
+ ("sweep seeds 0", lambda: sweep(toy, None, None, seeds=0), "seeds"),
+ ("sweep seeds float", lambda: sweep(toy, None, None, seeds=2.5), "seeds"),
+ ("sweep seeds negative", lambda: sweep(toy, None, None, seeds=[-1, 2]), "seeds"),
+ ("sweep seeds repeated", lambda: sweep(toy, None, None, seeds=[1, 1]), "seeds"),
+ ("sweep batch_size", lambda: sweep(toy, None, None, seeds=2, batch_size=1), "batch_size"),
+ ("sweep chunk_size", lambda: sweep(toy, None, None, seeds=2, chunk_size=1), "chunk_size"),
+ ("sweep chunk_size type", lambda: sweep(toy, None, None, seeds=2, chunk_size="4"), "chunk_size"),
+ ("sweep pad_to", lambda: sweep(toy, None, None, seeds=2, pad_to=1), "pad_to"),
+ ("sweep memory_budget str", lambda: sweep(toy, None, None, seeds=2, memory_budget="lots"), "memory_budget"),
+ ("sweep memory_budget negative", lambda: sweep(toy, None, None, seeds=2, memory_budget=-5), "memory_budget"),
+ ("sweep memory_budget tiny", lambda: sweep(ql.train, QCFG, None, seeds=2, memory_budget=100), "memory_budget"),
+ ("sweep devices", lambda: sweep(toy, None, None, seeds=2, devices="gpu"), "devices"),
+ ("sweep devices many", lambda: sweep(toy, None, None, seeds=2, devices=99), "devices"),
+ ("sweep split_axes", lambda: sweep(ql.train, QCFG, grid(criterion=[0, 1]), seeds=2, split_axes=["lr"]), "split_axes"),
+ ("sweep common_random_numbers", lambda: sweep(ql.train, QCFG, grid(criterion=[0, 1]), seeds=2, common_random_numbers=["lr"]), "common_random_numbers"),
+ ("sweep step_axes", lambda: sweep(toy, None, None, seeds=2, step_axes={"curve": 5}), "step_axes"),
+ ("sweep resume is a file", lambda: (open("f", "w").close(), sweep(toy, None, None, seeds=2, resume="f")), "resume"),
+ ("sweep progress type", lambda: sweep(toy, None, None, seeds=2, progress="yes"), "progress"),
+ ("save name", lambda: save(sweep(toy, None, None, seeds=2), "../up", root="."), "name"),
+ ("load missing", lambda: load("no/such/dir"), "path"),
+]
+
+
+@pytest.fixture
+def empty_cwd(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    yield tmp_path
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name != "f"]  # "f": a case's own file
+    assert not leftovers, f"files written: {leftovers}"
+
+
+@pytest.mark.parametrize("name, call, arg", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_refused_with_the_argument_named_and_nothing_written(name, call, arg, empty_cwd):
+    with pytest.raises((ValueError, TypeError)) as e:
+        call()
+    msg = str(e.value)
+    assert any(s in msg for s in (f"'{arg}'", f"argument {arg}", f"{arg}()")), msg
+
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+SCRIPTS = [
+    ("cliff_learning", ["--seeds", "1"], "--seeds"),
+    ("cliff_learning", ["--steps", "1000", "--eval-every", "300"], "--eval-every"),
+    ("cliff_learning", ["--lr", "0"], "--lr"),
+    ("cliff_tradeoff", ["--alphas", "1"], "--alphas"),
+    ("cliff_tradeoff", ["--gamma", "1.0"], "--gamma"),
+    ("minatar_ddqn", ["--games", "Pong-MinAtar"], "--games"),
+    ("minatar_ddqn", ["--alphas", "1.5"], "--alphas"),
+    ("mujoco_ddpg", ["--envs", "hopper_typo"], "--envs"),
+    ("mujoco_ddpg", ["--sigmas", "-0.1", "0.2"], "--sigmas"),
+    ("bench_tabular", ["--batch-size", "1"], "--batch-size"),
+    ("bench_ddqn", ["--steps", "500"], "--steps"),
+    ("bench_ddpg", ["--backend", "physx"], "--backend"),
+    ("bench_scaling", ["--families", "nope"], "--families"),
+    ("bench_scaling", ["--tabular-agents", "0"], "--tabular-agents"),
+]
+
+
+@pytest.mark.parametrize("script, argv, flag", SCRIPTS, ids=[f"{s}{' '.join(a)}" for s, a, _ in SCRIPTS])
+def test_experiment_scripts_refuse_bad_flags_before_any_work(script, argv, flag, empty_cwd, capsys):
+    mod = __import__(script)
+    entry = getattr(mod, "main", None) or getattr(mod, "parse_args")
+    with pytest.raises(SystemExit) as e:
+        entry(argv)
+    assert e.value.code == 2
+    assert flag in capsys.readouterr().err
