@@ -16,7 +16,7 @@ The variants run interleaved, ``--repeats`` times each (the median is kept); com
 within the run, so a repeat measures the run alone.  Writes ``results/benchmarks/scaling.json`` and
 ``scaling.png``.
 
-    python experiments/bench_scaling.py                       # all three families (about 15 min, 2 cores)
+    python experiments/bench_scaling.py                       # all three families (about 20 min, 2 cores)
     python experiments/bench_scaling.py --families tabular    # one family
 """
 
@@ -39,7 +39,7 @@ def parse(argv=None) -> argparse.Namespace:
     for f in FAMILIES:
         p.add_argument(f"--{f}-agents", type=int, nargs="+", default=DEFAULT_AGENTS[f], help="agents per call")
         p.add_argument(f"--{f}-steps", type=int, default=DEFAULT_STEPS[f], help="env steps per agent")
-    p.add_argument("--repeats", type=int, default=3, help="runs of each overhead variant (median kept)")
+    p.add_argument("--repeats", type=int, default=2, help="runs of each overhead variant (median kept)")
     p.add_argument("--host-devices", type=int, default=2, help="forced host devices for the sharded variant")
     p.add_argument("--out", default="results")
     a = p.parse_args(argv)
@@ -59,7 +59,7 @@ def parse(argv=None) -> argparse.Namespace:
 
 
 def learner(fam: str, steps: int):
-    """``(train, config)`` of a family: each one's more expensive criterion (Expected)."""
+    """``(train, config)`` of a family, in the settings of the per-family benchmarks."""
     import numpy as np
 
     if fam == "tabular":
@@ -69,12 +69,13 @@ def learner(fam: str, steps: int):
         mdp, _ = t_cliff_walking(dtype=np.float32)
         return qlearning.train, qlearning.qlearning_config(mdp, alpha=0.1, criterion="expected", lr=0.1, q_init=1.0,
                                                            num_steps=steps, eval_every=steps // 2, max_episodes=1)
-    if fam == "ddpg":  # bench_ddpg.py's shared setting
+    if fam == "ddpg":  # bench_ddpg.py's shared setting (plain DDPG: Expected's D1 + D2 noise draws cost ~5x)
         from ecjax.deep import ddpg
 
-        return ddpg.train, ddpg.ddpg_config("inverted_pendulum", sigma=0.2, criterion="expected", num_steps=steps,
-                                            eval_every=steps, learning_starts=250, buffer_size=10_000, eval_envs=1,
-                                            eval_steps=10)
+        return ddpg.train, ddpg.ddpg_config("inverted_pendulum", sigma=0.2, criterion="standard", layer_norm=False,
+                                            actor_lr=1e-3, critic_lr=1e-3, critic_l2=0.0, num_steps=steps,
+                                            eval_every=steps, eval_steps=1, eval_envs=1, buffer_size=10_000,
+                                            learning_starts=250, batch_size=64, tau=0.01, random_warmup=True)
     from ecjax.deep import ddqn  # bench_ddqn.py's shared setting
 
     return ddqn.train, ddqn.ddqn_config("Breakout-MinAtar", network="mlp", hidden=(64, 64), train_every=1,

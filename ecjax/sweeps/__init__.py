@@ -1,4 +1,9 @@
-"""Sweeps: a grid of named axes × seeds, run as one jit(vmap) call, and its results on disk."""
+"""Sweeps: a grid of named axes × seeds, run as one jit(vmap) call, and its results on disk.
+
+Modules: ``sweep`` (the call), ``grid`` (axes), ``memory`` (the chunk plan), ``resume`` (finished chunks
+on disk), ``distributed`` (several processes), ``progress`` (the bar, fed from inside the jitted loop),
+``store`` (results folders), ``stats`` (confidence intervals).
+"""
 
 from ecjax.sweeps.grid import Axis, Grid, Zip, axis, grid, point_hash, zipped
 from ecjax.sweeps.result import SweepResult
