@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from ecjax import _checks
+
 
 @struct.dataclass
 class Replay:
@@ -30,8 +32,6 @@ class Replay:
 
 def init(example: Any, capacity: int) -> Replay:
     """An empty buffer for transitions shaped like ``example`` (one transition, no batch axis)."""
-    from ecjax import _checks
-
     _checks.check_positive_int("capacity", capacity)
     data = jax.tree.map(lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.asarray(x).dtype), example)
     return Replay(data=data, ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
@@ -47,8 +47,6 @@ def add(buf: Replay, batch: Any) -> Replay:
 
 def sample(buf: Replay, key: jax.Array, batch_size: int) -> Any:
     """``batch_size`` transitions drawn uniformly, with replacement, from the filled slots (leaves ``[batch, ...]``)."""
-    from ecjax import _checks
-
     _checks.check_positive_int("batch_size", batch_size)
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.size, 1))
     return jax.tree.map(lambda d: d[idx], buf.data)
@@ -60,8 +58,6 @@ def check_schedule(cfg) -> None:
     ``cfg`` has ``num_steps, num_envs, train_every, eval_every, learning_starts, buffer_size, batch_size``.
     Raises a ``ValueError`` naming the argument (before anything is compiled).
     """
-    from ecjax import _checks
-
     for name in ("num_steps", "num_envs", "buffer_size", "batch_size", "train_every", "eval_every"):
         _checks.check_positive_int(name, getattr(cfg, name))
     _checks.check_positive_int("learning_starts", cfg.learning_starts, minimum=0)

@@ -94,7 +94,7 @@ def sigma_sensitivity_bound(gamma, delta, mu_star, mu_hat, sigma, as_printed: bo
     """
     _check(gamma=gamma, delta=delta)
     _checks.check_range("sigma", sigma, 0.0, np.inf, lo_open=True)
-    w = jnp.sqrt(jnp.sum(((jnp.atleast_2d(mu_star) - jnp.atleast_2d(mu_hat)) / sigma) ** 2, axis=-1))
+    w = jnp.sqrt(jnp.sum(((mu_star - mu_hat) / sigma) ** 2, axis=-1))
     scale = 0.5 if as_printed else 1.0
     return gamma * delta * jnp.minimum(scale * jnp.max(w), 2.0) / (1.0 - gamma)
 

@@ -142,7 +142,8 @@ def qlearning_config(mdp: FiniteMDP, alpha=0.3, pi0=None, criterion="standard", 
     S, A = mdp.num_states, mdp.num_actions
     dtype = mdp.r.dtype
     pi0 = jnp.full((S, A), 1.0 / A, dtype) if pi0 is None else jnp.asarray(pi0, dtype)
-    a = _checks._np(alpha, "alpha")
+    _checks.check_numbers(alpha=alpha)
+    a = np.asarray(alpha, np.float64)
     if a.shape not in ((), (S,)):
         raise ValueError(f"argument 'alpha' must be a scalar or a state map of shape ({S},); got shape {a.shape}")
     check_policy("pi0", pi0, mdp)
