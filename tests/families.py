@@ -48,4 +48,4 @@ def run(fam: str, devices=None, **kw):
 
 def flat(res) -> dict[str, np.ndarray]:
     """The result's metrics as plain arrays, named for ``np.savez``."""
-    return {f"{k}": np.asarray(v) for k, v in res.metrics.items()}
+    return {k: np.asarray(v) for k, v in res.metrics.items()}

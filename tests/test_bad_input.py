@@ -23,6 +23,7 @@ from ecjax.sweeps import axis, grid, load, save, sweep, zipped
 from ecjax.tabular import qlearning as ql
 
 P = np.full((3, 2, 3), 1 / 3); R = np.zeros((3, 2))
+P_NEG = P.copy(); P_NEG[0, 0] = [1.5, -0.5, 0.0]  # sums to 1, with a negative entry
 M = dp.finite_mdp(P, R, 0.9)
 PI = dp.uniform_policy(3, 2)
 V = jnp.zeros(3)
@@ -34,7 +35,7 @@ CASES = [
  # --- dp: building MDPs
  ("finite_mdp P shape", lambda: dp.finite_mdp(np.ones((3, 2)), R, 0.9), "P"),
  ("finite_mdp P not stochastic", lambda: dp.finite_mdp(P * 2, R, 0.9), "P"),
- ("finite_mdp P negative", lambda: dp.finite_mdp(np.where(P > 0, -P, 0) + np.eye(3)[None].transpose(1,0,2)[:, :1].repeat(2, 1) * 1, R, 0.9), "P"),
+ ("finite_mdp P negative", lambda: dp.finite_mdp(P_NEG, R, 0.9), "P"),
  ("finite_mdp r shape", lambda: dp.finite_mdp(P, np.zeros((2, 2)), 0.9), "r"),
  ("finite_mdp r nan", lambda: dp.finite_mdp(P, np.full((3, 2), np.nan), 0.9), "r"),
  ("finite_mdp gamma 1", lambda: dp.finite_mdp(P, R, 1.0), "gamma"),

@@ -105,6 +105,13 @@ def test_an_agent_alone_and_in_another_chunking_matches_its_row(fam):
         same(shifted.select(seed=1).metrics, whole.select(seed=1).metrics, f"{fam}: shifted chunks")
 
 
+def _env() -> dict:
+    """A subprocess's environment: this checkout importable, no inherited XLA flags."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    env.pop("XLA_FLAGS", None)
+    return env
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -115,8 +122,7 @@ def _free_port() -> int:
 def spmd(tmp_path_factory):
     """Runs the families' sweeps on 2 forced host devices and in 2 processes (loopback), concurrently."""
     out = tmp_path_factory.mktemp("spmd")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    env.pop("XLA_FLAGS", None)
+    env = _env()
     port = _free_port()
     cmds = {"devices": [str(out / "devices"), "devices", "2"]}
     for pid in (0, 1):
@@ -162,9 +168,7 @@ def test_two_forced_devices_and_two_processes_give_the_same_bits(fam, spmd):
 
 @pytest.mark.slow
 def test_four_forced_devices_give_the_bits_of_two(spmd):
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    env.pop("XLA_FLAGS", None)
-    done = subprocess.run([sys.executable, str(SPMD), str(spmd / "four"), "devices", "4"], env=env,
+    done = subprocess.run([sys.executable, str(SPMD), str(spmd / "four"), "devices", "4"], env=_env(),
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     for fam in FAMILIES:

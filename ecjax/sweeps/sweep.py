@@ -284,7 +284,6 @@ def sweep(
             bs = None if batch_size is None or batch_size >= width // D else batch_size
         else:
             width, bs = _chunk_width(n, D, batch_size, chunk_size, per_agent, budget)
-        per_callback = bs or width // D  # agents behind one progress callback: a device's block, or a slice
 
         def chunk_args(start, width):
             chunk = rows[start:start + width]
@@ -314,10 +313,10 @@ def sweep(
                     break
                 width, bs = new_width, new_bs
                 compiled, xla_bytes = compile_for(width, bs)
-            per_callback = bs or width // D
             distributed.check_same(width, "chunk width")
         if store is not None:
             store.set_width(gi, width)
+        per_callback = bs or width // D  # agents behind one progress callback: a device's block, or a slice
         for start in range(0, n, width):
             chunk, args = chunk_args(start, width)
             flat = store.load(gi, start, width) if store is not None else None
