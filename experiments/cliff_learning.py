@@ -108,7 +108,7 @@ def main(argv=None) -> Path:
     axes[1].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
 
-    out = save(res, args.name, config=cfg, root=args.out, figure=fig, extra={
+    out = save(res, args.name, config=cfg, root=args.out, figure=fig, overwrite=True, extra={
         "experiment": "cliff_learning", "reference": {"v_star": v_star, **ref}, "final": final,
         "agent_steps": agent_steps, "agent_steps_per_s": agent_steps / res.timing["run_s"],
         "script_wall_s": time.perf_counter() - t0,

@@ -157,7 +157,7 @@ def main(argv=None) -> Path:
         "checks": checks,
     }
     fig = plot(res, alphas, deltas, args.gamma)
-    out = save(res, args.name, config=config, root=args.out, figure=fig,
+    out = save(res, args.name, config=config, root=args.out, figure=fig, overwrite=True,
                extra={"experiment": "cliff_tradeoff", "layout": {"corridor": layout.corridor, "cells": layout.cells},
                       "summary": summary, "script_wall_s": time.perf_counter() - t0})
     print(f"{len(res)} agents ({args.alphas} α × {len(deltas)} δ × {args.seeds} seeds) in one sweep call: "

@@ -127,7 +127,7 @@ def main(argv=None) -> Path:
             gax.fill_between(steps, m - h, m + h, color=COLORS[c], alpha=0.2)
         gax.set_title(f"{game}, α = {a.alphas[0]}: test score (ε = 0.001)", fontsize=9)
         gax.legend(fontsize=7)
-        save(res, game, config=cfg, root=root, figure=gfig,
+        save(res, game, config=cfg, root=root, figure=gfig, overwrite=True,
              extra={"experiment": "minatar_ddqn", "game": game, "final": game_sum})
         plt.close(gfig)
     axes[0, -1].legend(fontsize=6, loc="upper left")

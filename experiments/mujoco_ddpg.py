@@ -137,7 +137,7 @@ def run_env(a, env: str) -> dict:
     final, bands = summarize(res.to_frame(), sigmas, a.final_points)
     fig = env_figure(env, x, bands)
     wall = time.perf_counter() - t0
-    save(res, env, config=cfg, root=Path(a.out) / a.name, figure=fig,
+    save(res, env, config=cfg, root=Path(a.out) / a.name, figure=fig, overwrite=True,
          extra={"experiment": "mujoco_ddpg", "env": env, "backend": backend, "final": final, "env_wall_s": wall,
                 "agent_steps_per_s": rate, "final_points": a.final_points})
     plt.close(fig)

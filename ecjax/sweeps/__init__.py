@@ -7,10 +7,12 @@ on disk), ``distributed`` (several processes), ``progress`` (the bar, fed from i
 
 from ecjax.sweeps.grid import Axis, Grid, Zip, axis, grid, point_hash, zipped
 from ecjax.sweeps.result import SweepResult
-from ecjax.sweeps.store import load, provenance, save
+from ecjax.sweeps.resume import DamagedChunkWarning
+from ecjax.sweeps.store import check_writable, load, provenance, save, verify, write_manifest
 from ecjax.sweeps.sweep import agent_keys, sweep
 
 __all__ = [
     "Axis", "Grid", "Zip", "axis", "grid", "zipped", "point_hash",
-    "SweepResult", "sweep", "agent_keys", "save", "load", "provenance",
+    "SweepResult", "sweep", "agent_keys", "save", "load", "provenance", "verify", "write_manifest",
+    "check_writable", "DamagedChunkWarning",
 ]

@@ -1,36 +1,53 @@
-"""Writing sweeps to ``results/<name>/``: a Parquet table, JSON metadata and a figure.
+"""Writing sweeps to ``results/<name>/``: a Parquet table, JSON metadata, a figure and a manifest.
 
-Every file is written atomically (a temporary file in the same folder, fsync,
-rename), so no half-written file is ever readable as a result.  The metadata
-carries the grid, the config, package versions, the git commit, the device and
-the wall time, so a row can be traced back to the code that produced it.
+A results folder is whole or absent.  :func:`save` writes every file into a hidden temporary sibling
+(``root/.name.tmp-XXXXXXXX``), fsyncs them, writes ``manifest.json`` last (each file's size and SHA-256)
+and only then renames the folder into place.  An existing folder is replaced only when asked
+(``overwrite=True``), by renaming it aside first, so no old file stays beside the new ones.  A save
+killed part-way leaves hidden ``.name.tmp-*`` / ``.name.old-*`` siblings; :func:`load` never reads them
+as results, and nothing deletes them on its own, since an ``.old`` one may hold the only copy of the
+previous result.  :func:`load` checks every listed file against the manifest before it reads any, so a
+damaged or edited folder is refused, not read.  The metadata carries the grid, the config, package
+versions, the git commit, the device and the wall time, so a row can be traced back to the code that
+produced it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import errno
 import hashlib
 import importlib.metadata
+import io
 import json
 import os
 import platform
 import re
+import secrets
+import shutil
 import subprocess
 import sys
 import tempfile
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any, Mapping
 
 import jax
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from ecjax.sweeps.result import SweepResult
 
 PACKAGES = ("ecjax", "jax", "jaxlib", "flax", "optax", "chex", "numpy", "scipy", "pandas", "pyarrow", "matplotlib", "gymnax",
             "brax", "mujoco", "mujoco-mjx")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+MANIFEST = "manifest.json"
+FORMAT, VERSION = "ecjax-results", 1
+# A killed save's siblings (".NAME.tmp-XXXXXXXX", ".NAME.old-XXXXXXXX"): never results.
+_LEFTOVER = re.compile(r"^\..+\.(tmp|old)-[A-Za-z0-9_]+$")
+_SUFFIX_LEN = len("..tmp-") + 8  # what a save adds to NAME for its temporary sibling
 
 
 def package_versions() -> dict[str, str | None]:
@@ -103,6 +120,15 @@ def describe(obj: Any, max_size: int = 256) -> Any:
     return {"shape": list(a.shape), "dtype": str(a.dtype), "sha256": hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()}
 
 
+def _fsync_dir(path: Path) -> None:
+    """Makes a folder's entries (new files, renames) durable, as fsync does for a file's bytes."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def _atomic_write(path: Path, write) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -116,11 +142,7 @@ def _atomic_write(path: Path, write) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    dfd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
+    _fsync_dir(path.parent)
 
 
 def save_json(obj: Any, path: str | os.PathLike) -> Path:
@@ -130,16 +152,303 @@ def save_json(obj: Any, path: str | os.PathLike) -> Path:
     return path
 
 
-def _table(result: SweepResult) -> pd.DataFrame:
-    frame = result.to_frame()
+
+# ------------------------------------------------------------------------------------------ the table
+def _dense(x: np.ndarray) -> pa.Array:
+    """``[M, d1, ..., dk]`` as M nested lists, built on the array's own buffer (no Python objects)."""
+    x = np.ascontiguousarray(x)
+    arr = pa.array(x.reshape(-1))
+    for d in reversed(x.shape[1:]):
+        arr = _lists(np.arange(0, len(arr) + 1, d, dtype=np.int64) if d else np.zeros(len(arr) + 1, np.int64), arr)
+    return arr
+
+
+def _ragged(rows: list[np.ndarray]) -> pa.Array:
+    """One list per row for rows of different lengths (a curve whose length a static axis sets)."""
+    if any(r.ndim == 0 for r in rows):
+        raise ValueError("a curve metric holds a scalar in some rows and an array in others; it cannot be tabled")
+    offsets = np.zeros(len(rows) + 1, np.int64)
+    np.cumsum([r.shape[0] for r in rows], out=offsets[1:])
+    if len({r.shape[1:] for r in rows}) <= 1:
+        values = _dense(np.concatenate(rows) if rows else np.zeros((0,)))
+    else:  # inner lengths differ too: one level down, row by row (rare, and small)
+        values = _ragged([np.asarray(x) for r in rows for x in r])
+    return _lists(offsets, values)
+
+
+def _lists(offsets: np.ndarray, values: pa.Array) -> pa.Array:
+    # 32-bit offsets (Parquet's usual list type) unless the values outgrow them
+    if offsets[-1] < 2**31 - 1:
+        return pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), values)
+    return pa.LargeListArray.from_arrays(pa.array(offsets), values)
+
+
+def _table(result: SweepResult) -> pa.Table:
+    """The results as an Arrow table: axis columns, ``seed``, scalar metrics, curves as nested lists.
+
+    Curves are built straight from the metric arrays' buffers, so the table costs about the data's
+    bytes (Python lists of floats would cost several times that for a big sweep).  ``pd.read_parquet``
+    gives each curve cell back as an array (nested ones as object arrays of arrays), as before.
+    """
+    cols: dict[str, Any] = {n: result.axis_column(n) for n in result.grid.names}
+    cols["seed"] = result.seeds
+    curves = set(result.curve_metrics)
+    cols.update({k: v for k, v in result.metrics.items() if k not in curves})
+    table = pa.Table.from_pandas(pd.DataFrame(cols), preserve_index=False)
+    names = [*result.grid.names, "seed", *result.metrics]
     for k in result.curve_metrics:
-        frame[k] = [np.asarray(v).tolist() for v in result.metrics[k]]
-    return frame
+        v = result.metrics[k]
+        col = _ragged([np.asarray(r) for r in v]) if v.dtype == object else _dense(v)
+        table = table.add_column(names.index(k), k, col)
+    return table
 
 
+# -------------------------------------------------------------------------------------------- checks
 def check_name(name: str) -> None:
     if not isinstance(name, str) or not _NAME.match(name):
         raise ValueError(f"argument 'name' must be a folder name of letters, digits, '_', '-' and '.'; got {name!r}")
+
+
+def _exists_error(out: Path) -> ValueError:
+    return ValueError(f"argument 'name': {out} already exists; pass overwrite=True (--overwrite) to replace it")
+
+
+def check_writable(root: str | os.PathLike, name: str, *, overwrite: bool = False) -> None:
+    """Refuses, before a long sweep, a results folder that :func:`save` could not write at its end.
+
+    Checks the name, that the name fits the filesystem with the temporary prefix and suffix a save
+    adds, that ``root`` can be created and written (a probe file is created and removed; folders
+    created for the check are removed again), and that ``root/name`` does not exist unless
+    ``overwrite``.  Raises ``ValueError`` naming ``name`` or ``root`` (``--out``) and the OS's reason.
+    """
+    check_name(name)
+    root = Path(root)
+    out = root / name
+    if os.path.lexists(out) and not overwrite:
+        raise _exists_error(out)
+    made = []
+    try:
+        for p in [*reversed(root.parents), root]:
+            if not os.path.lexists(p):
+                p.mkdir()
+                made.append(p)
+        if not root.is_dir():
+            raise ValueError(f"argument 'root' (--out): {root} is not a folder")
+        limit = os.pathconf(root, "PC_NAME_MAX")
+        if len(os.fsencode(name)) + _SUFFIX_LEN > limit:
+            raise ValueError(f"argument 'name': {name[:24]!r}… ({len(os.fsencode(name))} bytes) is too long for the "
+                             f"filesystem of {root} (at most "
+                             f"{limit - _SUFFIX_LEN} bytes, {limit} less the {_SUFFIX_LEN} a save's temporary name adds)")
+        fd, probe = tempfile.mkstemp(prefix=f".{name}.probe-", dir=root)
+        try:
+            os.write(fd, b"ecjax")
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as e:
+        raise ValueError(f"argument 'root' (--out): {root} cannot be written ({e.strerror or e})") from e
+    finally:
+        for p in reversed(made):
+            try:
+                p.rmdir()
+            except OSError:
+                pass
+
+
+# ---------------------------------------------------------------------------------------- manifests
+def _file_digest(path: Path) -> tuple[int, str]:
+    h = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as f:
+        while block := f.read(1 << 20):
+            h.update(block)
+            size += len(block)
+    return size, h.hexdigest()
+
+
+def _listed_files(folder: Path) -> list[str]:
+    """Every plain file under ``folder`` (but the manifest), as sorted '/'-separated relative paths."""
+    out = []
+    for dirpath, dirnames, filenames in os.walk(folder):
+        dirnames.sort()
+        for fn in filenames:
+            p = Path(dirpath) / fn
+            rel = p.relative_to(folder).as_posix()
+            if rel != MANIFEST and p.is_file() and not p.is_symlink():
+                out.append(rel)
+    return sorted(out)
+
+
+def write_manifest(folder: str | os.PathLike) -> dict[str, Any]:
+    """Writes ``folder/manifest.json``: every file in the folder with its size and SHA-256.
+
+    :func:`save` calls this last, so a folder with a manifest was written whole.  Call it yourself
+    only for a folder written by other means whose files you trust as they are (it vouches for them).
+    Returns the manifest.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"argument 'folder': {folder} is not a folder")
+    files = {}
+    for rel in _listed_files(folder):
+        size, sha = _file_digest(folder / rel)
+        files[rel] = {"bytes": size, "sha256": sha}
+    manifest = {"format": FORMAT, "version": VERSION, "files": files}
+    _atomic_write(folder / MANIFEST, lambda f: f.write(json.dumps(manifest, indent=1).encode()))
+    return manifest
+
+
+def _leftover_hint(path: Path) -> str:
+    olds = sorted(path.parent.glob(f".{path.name}.old-*")) if path.name else []
+    if not olds:
+        return ""
+    return (f"; a save to it was interrupted and {olds[0].name} beside it may hold the previous result "
+            "(check it with verify(), then rename it back)")
+
+
+def _read_manifest(path: Path) -> dict[str, Any]:
+    if _LEFTOVER.match(path.name):
+        raise ValueError(f"argument 'path': {path} is the leftover of an interrupted save, not a result")
+    if not path.is_dir():
+        raise ValueError(f"argument 'path': {path} is not a results folder (no such folder){_leftover_hint(path)}")
+    man = path / MANIFEST
+    if not man.is_file():
+        raise ValueError(f"argument 'path': {path} has no {MANIFEST} (the list of its files and their checksums): "
+                         "it was not written whole by save(), or by an older ecjax; write_manifest() vouches for a "
+                         "folder whose files you trust")
+    try:
+        manifest = json.loads(man.read_bytes())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: {MANIFEST} is not readable JSON ({e}); the folder is damaged or was edited") from None
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    ok = (isinstance(files, dict) and manifest.get("format") == FORMAT
+          and isinstance(manifest.get("version"), int) and all(
+              isinstance(e, dict) and isinstance(e.get("bytes"), int) and isinstance(e.get("sha256"), str)
+              for e in files.values()))
+    if not ok:
+        raise ValueError(f"{path}: {MANIFEST} is not an ecjax results manifest (format {FORMAT!r}, a size and "
+                         "sha256 per file); the folder is damaged or was edited")
+    if manifest["version"] > VERSION:
+        raise ValueError(f"{path}: {MANIFEST} has format version {manifest['version']}; this ecjax reads up to "
+                         f"{VERSION} (a newer ecjax wrote it)")
+    for rel in files:
+        parts = PurePosixPath(rel).parts
+        if not parts or PurePosixPath(rel).is_absolute() or ".." in parts:
+            raise ValueError(f"{path}: {MANIFEST} lists {rel!r}, which is not a file inside the folder")
+    return manifest
+
+
+def _check_file(path: Path, rel: str, entry: Mapping[str, Any], keep: bool) -> bytes | None:
+    """Checks one listed file against its manifest entry; returns its bytes if ``keep`` (read once)."""
+    f = path / rel
+    damaged = "the folder is damaged or was edited"
+    if not f.is_file():
+        raise ValueError(f"{path}: {rel} is listed in its manifest but missing; {damaged}")
+    size = f.stat().st_size
+    if size != entry["bytes"]:
+        raise ValueError(f"{path}: {rel} does not match its manifest (size {size} bytes, listed {entry['bytes']}); "
+                         f"{damaged}")
+    if keep:
+        data = f.read_bytes()
+        size, sha = len(data), hashlib.sha256(data).hexdigest()
+    else:
+        data = None
+        size, sha = _file_digest(f)
+    if size != entry["bytes"] or sha != entry["sha256"]:
+        raise ValueError(f"{path}: {rel} does not match its manifest (sha256 {sha[:16]}…, listed "
+                         f"{entry['sha256'][:16]}…); {damaged}")
+    return data
+
+
+def _verify(path: Path, keep: tuple[str, ...] = ()) -> tuple[dict[str, Any], dict[str, bytes]]:
+    manifest = _read_manifest(path)
+    files = manifest["files"]
+    missing = [k for k in keep if k not in files]
+    if missing:
+        raise ValueError(f"argument 'path': {path} holds no sweep results (its manifest lists no {', '.join(missing)})")
+    kept = {}
+    for rel, entry in files.items():
+        data = _check_file(path, rel, entry, rel in keep)
+        if data is not None:
+            kept[rel] = data
+    return manifest, kept
+
+
+def verify(path: str | os.PathLike) -> dict[str, Any]:
+    """Checks every file a results folder's manifest lists (present, size, SHA-256); returns the manifest.
+
+    Raises ``ValueError`` naming the folder and the file at the first one missing or changed.  Files the
+    manifest does not list (e.g. a plot drawn later) are not part of the result and are not checked.
+    """
+    return _verify(Path(path))[0]
+
+
+# ---------------------------------------------------------------------------------------- save, load
+def _token() -> str:
+    return secrets.token_hex(4)  # 8 characters, as mkdtemp's; _SUFFIX_LEN counts on it
+
+
+def _write_new(path: Path, write) -> None:
+    """Writes a new file in the (private, temporary) folder and fsyncs it."""
+    with open(path, "xb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _publish(out: Path, fill, overwrite: bool) -> None:
+    """Fills a temporary sibling of ``out``, writes its manifest last, then renames it into place.
+
+    With ``overwrite`` an existing ``out`` is first renamed aside and deleted only once the new folder
+    is in place, so at every instant ``out`` is absent, the old result whole, or the new one whole.
+    If the second rename fails, the old folder is renamed back.
+    """
+    root = out.parent
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=root))
+    old = None
+    try:
+        try:
+            fill(tmp)
+            write_manifest(tmp)
+            _fsync_dir(tmp)
+        except OSError as e:
+            where = Path(e.filename).name if getattr(e, "filename", None) else "a file"
+            raise OSError(e.errno, f"saving {out}: writing {where} failed ({e.strerror or e}); nothing was "
+                                   f"saved and {out} is as it was") from e
+        for _ in range(8):  # concurrent saves to one name: each retry sees the folder another one left
+            try:
+                os.rename(tmp, out)  # fails if out exists (unless it is an empty folder: nothing lost then)
+                break
+            except OSError as e:
+                if e.errno not in (errno.EEXIST, errno.ENOTEMPTY, errno.EISDIR, errno.ENOTDIR):
+                    raise
+                if not overwrite:
+                    raise _exists_error(out) from None
+            aside = root / f".{out.name}.old-{_token()}"
+            try:
+                os.rename(out, aside)
+            except FileNotFoundError:
+                continue  # another save moved it aside first: try again
+            old = aside
+            try:
+                os.rename(tmp, out)
+            except BaseException:
+                if not os.path.lexists(out):
+                    os.rename(old, out)  # put the old result back whole
+                    old = None
+                raise
+            break
+        else:
+            raise OSError(errno.EBUSY, f"saving {out}: other saves kept replacing it; nothing was saved")
+        _fsync_dir(root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+        _fsync_dir(root)
 
 
 def save(
@@ -150,14 +459,19 @@ def save(
     root: str | os.PathLike = "results",
     figure: Any = None,
     extra: Mapping[str, Any] | None = None,
+    overwrite: bool = False,
 ) -> Path:
-    """Writes ``table.parquet``, ``metadata.json`` (and ``figure.png``) under ``root/name/``.
+    """Writes ``table.parquet``, ``metadata.json`` (and ``figure.png``) and ``manifest.json`` as ``root/name/``.
 
-    Returns the folder.  ``extra`` is merged into the metadata (e.g. what the
-    experiment concludes, or its own wall time).
+    The folder appears whole or not at all (see the module docstring).  An existing ``root/name`` is
+    refused before anything is written unless ``overwrite=True``; then it is replaced as a whole, so
+    none of its old files (an old plot, say) stay beside the new ones.  Returns the folder.  ``extra``
+    is merged into the metadata (e.g. what the experiment concludes, or its own wall time).
     """
     check_name(name)
     out = Path(root) / name
+    if os.path.lexists(out) and not overwrite:
+        raise _exists_error(out)
     table = _table(result)
     meta = {
         "name": name,
@@ -171,18 +485,27 @@ def save(
         **provenance(),
         **(dict(extra) if extra else {}),
     }
-    _atomic_write(out / "table.parquet", lambda f: table.to_parquet(f, index=False))
-    _atomic_write(out / "metadata.json", lambda f: f.write(json.dumps(meta, indent=2, default=str).encode()))
-    if figure is not None:
-        _atomic_write(out / "figure.png", lambda f: figure.savefig(f, format="png", dpi=130, bbox_inches="tight"))
+    body = json.dumps(meta, indent=2, default=str).encode()
+
+    def fill(folder: Path) -> None:
+        _write_new(folder / "table.parquet", lambda f: pq.write_table(table, f))
+        _write_new(folder / "metadata.json", lambda f: f.write(body))
+        if figure is not None:
+            _write_new(folder / "figure.png", lambda f: figure.savefig(f, format="png", dpi=130, bbox_inches="tight"))
+
+    _publish(out, fill, overwrite)
     return out
 
 
 def load(path: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Reads back ``(table, metadata)`` from a folder written by :func:`save`."""
+    """Reads back ``(table, metadata)`` from a folder written by :func:`save`, after checking it.
+
+    Every file the manifest lists is checked first (see :func:`verify`); the table and metadata are
+    parsed from the very bytes that were checked.  A damaged, edited or half-written folder raises
+    ``ValueError`` naming the folder and the file.
+    """
     path = Path(path)
-    if not (path / "table.parquet").is_file() or not (path / "metadata.json").is_file():
-        raise ValueError(f"argument 'path': {path} holds no sweep results (table.parquet and metadata.json)")
-    table = pd.read_parquet(path / "table.parquet")
-    meta = json.loads((path / "metadata.json").read_text())
+    _, data = _verify(path, keep=("table.parquet", "metadata.json"))
+    table = pd.read_parquet(io.BytesIO(data["table.parquet"]))
+    meta = json.loads(data["metadata.json"])
     return table, meta
