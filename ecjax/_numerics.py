@@ -30,6 +30,21 @@ def ordered_sum(x: jax.Array, axis: int = -1) -> jax.Array:
     return jax.lax.scan(lambda c, xi: (c + xi, None), x[0], x[1:])[0]
 
 
+def ordered_cumsum(x: jax.Array) -> jax.Array:
+    """``cumsum(x, -1)``, added left to right with elementwise ops: ``[..., n] -> [..., n]``."""
+    n = x.shape[-1]
+    if n <= 1:
+        return x
+    xs = jnp.moveaxis(x, -1, 0)
+    if n <= _UNROLL:
+        out = [xs[0]]
+        for i in range(1, n):
+            out.append(out[-1] + xs[i])
+        return jnp.moveaxis(jnp.stack(out), 0, -1)
+    _, rest = jax.lax.scan(lambda c, xi: (c + xi, c + xi), xs[0], xs[1:])
+    return jnp.moveaxis(jnp.concatenate([xs[:1], rest]), 0, -1)
+
+
 def ordered_dot(w: jax.Array, x: jax.Array, axis: int = -1) -> jax.Array:
     """``Σ_i w_i x_i`` over ``axis`` (broadcasting), in a fixed order: see :func:`ordered_sum`."""
     return ordered_sum(w * x, axis)

@@ -141,20 +141,10 @@ def resolve(args) -> dict[str, Any]:
 
 def build(spec: dict[str, Any]):
     """``(run, config, grid)`` of a resolved spec; a scalar value on a vector field (α(s)) is broadcast."""
-    from ecjax.sweeps import axis, grid
-    from ecjax.sweeps.sweep import _get
+    from ecjax.sweeps import fields, grid
 
     run, cfg = EXPERIMENTS[spec["experiment"]](spec["settings"])
-    axes = []
-    for name, values in spec["grid"].items():
-        field = np.shape(_get(cfg, name))
-        vals = np.asarray(values)
-        if field and vals.ndim == 1 and vals.dtype.kind in "fiub":
-            axes.append(axis(name, np.broadcast_to(vals[:, None], (len(vals), *field)).copy(),
-                             labels=[f"{v:g}" for v in vals]))
-        else:
-            axes.append(axis(name, vals))
-    return run, cfg, grid(*axes)
+    return run, cfg, grid(*[fields.broadcast_axis(cfg, name, values) for name, values in spec["grid"].items()])
 
 
 # ---------------------------------------------------------------------------------------- commands
@@ -296,9 +286,9 @@ def cmd_rerun(args) -> int:
     # The agent alone, in a call of its group's original width (padded with copies of itself): the same
     # program, so the same numbers, for deep learners too.  Groups are the static-value combinations in
     # order of first appearance, as the sweep formed them.
-    from ecjax.sweeps.sweep import _is_static
+    from ecjax.sweeps import fields
 
-    static = [n for n in g.names if _is_static(cfg, n) or n in spec.get("split_axes", [])]
+    static = [n for n in g.names if fields.is_static(cfg, n) or n in spec.get("split_axes", [])]
     pts = g.points()
     combos = [tuple(np.asarray(pts[n][i]).tolist() for n in static) for i in range(g.size)]
     group = list(dict.fromkeys(map(str, combos))).index(str(combos[point]))

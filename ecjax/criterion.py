@@ -26,11 +26,14 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from ecjax._numerics import ordered_dot
 
 STANDARD, EXPECTED, SURROGATE = 0, 1, 2
 NAMES = ("standard", "expected", "surrogate")
+#: Other names of the standard criterion: the plain algorithm each learner family extends.
+ALIASES = {"qlearning": STANDARD, "ddqn": STANDARD, "ddpg": STANDARD}
 
 
 def stored_action(criterion: jax.Array, a_chosen: jax.Array, a_env: jax.Array) -> jax.Array:
@@ -78,11 +81,25 @@ def td_target(reward, gamma, terminated, v_next):
 
 
 def criterion_index(name_or_index) -> int:
-    """``"expected"`` or ``1`` -> ``1``; refuses anything else with a clear message."""
+    """``"expected"`` or ``1`` -> ``1`` (``"qlearning"``, ``"ddqn"``, ``"ddpg"`` name the standard
+    criterion); refuses anything else, a float such as ``1.5`` included, with a clear message."""
+    allowed = f"one of {NAMES + tuple(ALIASES)} or 0, 1, 2"
     if isinstance(name_or_index, str):
+        if name_or_index in ALIASES:
+            return ALIASES[name_or_index]
         if name_or_index not in NAMES:
-            raise ValueError(f"argument 'criterion' must be one of {NAMES}; got {name_or_index!r}")
+            raise ValueError(f"argument 'criterion' must be {allowed}; got {name_or_index!r}")
         return NAMES.index(name_or_index)
-    if int(name_or_index) not in (STANDARD, EXPECTED, SURROGATE) or int(name_or_index) != name_or_index:
-        raise ValueError(f"argument 'criterion' must be one of {NAMES} or 0, 1, 2; got {name_or_index!r}")
-    return int(name_or_index)
+    try:
+        index = int(name_or_index)
+    except (TypeError, ValueError):
+        index = None
+    if isinstance(name_or_index, bool) or index not in (STANDARD, EXPECTED, SURROGATE) or index != name_or_index:
+        raise ValueError(f"argument 'criterion' must be {allowed}; got {name_or_index!r}")
+    return index
+
+
+def field(default: int = STANDARD):
+    """A config's criterion leaf (``[]`` int32, a vmappable sweep axis).  Sweeps take its names as
+    well as its indices (:func:`criterion_index` encodes them; the names become the axis' labels)."""
+    return struct.field(default=default, metadata={"encode": criterion_index})

@@ -29,6 +29,8 @@ def test_estimate_counts_the_replay_buffer_and_300_big_agents_are_chunked_on_24_
 
 def test_one_agent_over_the_budget_is_refused_with_the_estimate():
     with pytest.raises(ValueError, match=r"argument 'memory_budget': one agent needs about .*B"):
+        sweep(big_run, ToyConfig(), grid(alpha=[0.1, 0.2]), seeds=2, memory_budget=200_000 * 8)
+    with pytest.raises(ValueError, match=r"argument 'memory_budget': the sweep's rows .* need about .*B"):
         sweep(toy_run, ToyConfig(), grid(alpha=[0.1, 0.2]), seeds=2, memory_budget=64)
     for bad in ("lots", "-3GB", 0, -1, True, "GiB"):
         with pytest.raises(ValueError, match="memory_budget"):
@@ -82,8 +84,8 @@ def test_a_chunk_xla_would_overfill_is_replanned_from_xla_figures(monkeypatch):
     whole = sweep(big_run, cfg, g, seeds=5)
     est = whole.timing["calls"][0]["agent_bytes_estimate"]
     budget = 12 * est
-    real = memory.agent_bytes
-    monkeypatch.setattr(memory, "agent_bytes", lambda *a: real(*a) // 10)
+    real = memory.trace
+    monkeypatch.setattr(memory, "trace", lambda *a: (real(*a)[0] // 10, real(*a)[1]))
     tight = sweep(big_run, cfg, g, seeds=5, memory_budget=budget)
     call = tight.timing["calls"][0]
     assert call["chunk_width"] < 30 and call["chunk_width"] * call["xla_agent_bytes"] <= budget

@@ -195,7 +195,8 @@ def test_split_axes_compile_once_per_value_and_agree_to_rounding():
     assert len(TRACED) == 2  # the memory estimate, then the one compiled call
     TRACED.clear()
     split = sweep(toy_run, cfg, g, seeds=3, split_axes=("alpha",))
-    assert len(TRACED) == 2 * 3  # one compiled call per alpha
+    assert len(TRACED) == 1 + 3  # one trace serves the three estimates (same shapes), one compiled call per alpha
+    assert len(split.timing["calls"]) == 3
     for k in whole.metrics:
         # an unbatched alpha may compile to fused multiply-adds: an ulp, not more
         np.testing.assert_allclose(split.metrics[k], whole.metrics[k], rtol=1e-14, atol=1e-14)

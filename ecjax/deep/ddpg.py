@@ -55,7 +55,7 @@ class DDPGConfig:
     """
 
     sigma: jax.Array = 0.2
-    criterion: jax.Array = 0
+    criterion: jax.Array = crit.field()
     actor_lr: jax.Array = 1e-4
     critic_lr: jax.Array = 1e-3
     critic_l2: jax.Array = 1e-2
@@ -91,6 +91,12 @@ class DDPGConfig:
     @property
     def action_size(self) -> int:
         return int(self.env.action_size)
+
+    def unused(self) -> dict[str, str]:
+        """Leaves that the static settings leave unused (a sweep refuses axes over them)."""
+        if self.noise == "ou":
+            return {}
+        return {n: f"noise is {self.noise!r} (the OU parameters act only with noise='ou')" for n in ("ou_theta", "ou_dt")}
 
     def check(self) -> None:
         """Refuses bad values before anything is compiled (see :mod:`ecjax._checks`)."""

@@ -60,7 +60,7 @@ class DDQNConfig:
     env_params: Any
     pi0: jax.Array
     alpha: jax.Array = 0.01
-    criterion: jax.Array = 0
+    criterion: jax.Array = crit.field()
     lr: jax.Array = 1e-4
     gamma: jax.Array = 0.99
     target_period: jax.Array = 1000
@@ -90,10 +90,17 @@ class DDQNConfig:
     def num_actions(self) -> int:
         return self.env.num_actions
 
+    def unused(self) -> dict[str, str]:
+        """Leaves that the other settings leave unused (a sweep refuses axes over them)."""
+        if _checks.is_concrete(self.eps_anneal_steps) and np.all(np.asarray(self.eps_anneal_steps) == 0):
+            return {"eps_start": "eps_anneal_steps is 0 (ε = α from the start)"}
+        return {}
+
     def check(self) -> None:
         """Refuses bad values before anything is compiled (see :mod:`ecjax._checks`)."""
         if self.env is None:
             raise ValueError("argument 'env' is missing; build the config with ddqn_config(env_name, ...)")
+        gym.check_params(self.env_name, self.env_params)
         A = self.num_actions
         if np.shape(self.pi0) != (A,):
             raise ValueError(f"argument 'pi0' must be a distribution over the game's {A} actions, shape ({A},); "

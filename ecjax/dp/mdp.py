@@ -197,3 +197,41 @@ def assert_mdp_shapes(mdp: FiniteMDP) -> None:
             chex.assert_shape(getattr(mdp, name), want)
         except AssertionError:
             raise ValueError(f"argument 'mdp.{name}' must have shape {want}; got {np.shape(getattr(mdp, name))}") from None
+
+
+def check_mdp_values(mdp: FiniteMDP, name: str = "mdp") -> None:
+    """The checks :func:`finite_mdp` applies, on an MDP built by hand or taken from a sweep's grid.
+
+    Shapes (:func:`assert_mdp_shapes`), then, where the values are concrete: finite rewards, a
+    discount in [0, 1), a bool ``terminal``, rows of ``P`` and ``p0`` that are distributions, and
+    terminal states absorbing with zero reward (the engine's invariant).  Batched MDPs are
+    checked member by member.  Raises ``ValueError`` naming the field (``mdp.P`` ...).
+    """
+    assert_mdp_shapes(mdp)
+    if not _checks.is_concrete(mdp):
+        return
+    lead = np.shape(mdp.r)[:-2]
+    if lead:
+        arrs = {f: np.asarray(getattr(mdp, f)) for f in ("P", "r", "gamma", "terminal", "p0")}
+        if arrs["gamma"].shape not in ((), lead):
+            raise ValueError(f"argument '{name}.gamma' must have shape () or {lead}; got {arrs['gamma'].shape}")
+        for i in np.ndindex(*lead):
+            g = arrs["gamma"] if arrs["gamma"].ndim == 0 else arrs["gamma"][i]
+            check_mdp_values(FiniteMDP(P=arrs["P"][i], r=arrs["r"][i], gamma=g, terminal=arrs["terminal"][i],
+                                       p0=arrs["p0"][i]), name)
+        return
+    _checks.check_shape(f"{name}.gamma", np.asarray(mdp.gamma), ())
+    _checks.check_finite(f"{name}.r", mdp.r)
+    _checks.check_range(f"{name}.gamma", mdp.gamma, 0.0, 1.0, hi_open=True)
+    term = np.asarray(mdp.terminal)
+    if term.dtype != bool:
+        raise ValueError(f"argument '{name}.terminal' must be a bool mask; got dtype {term.dtype}")
+    P, r = np.asarray(mdp.P, np.float64), np.asarray(mdp.r, np.float64)
+    _checks.check_distribution(f"{name}.P", P[~term], axis=-1)
+    _checks.check_distribution(f"{name}.p0", mdp.p0)
+    S = P.shape[0]
+    eye = np.eye(S)
+    bad = [int(s) for s in np.flatnonzero(term) if not (np.all(P[s] == eye[s]) and np.all(r[s] == 0))]
+    if bad:
+        raise ValueError(f"argument '{name}.terminal' marks state(s) {bad[:5]} terminal, but their rows are not "
+                         "absorbing with zero reward; build the MDP with ecjax.dp.finite_mdp, which makes them so")

@@ -30,6 +30,31 @@ def check_name(name: Any) -> str:
     return name
 
 
+# Env parameters that gymnax derives once from others and then reads instead of them: a sweep
+# over one side alone would change nothing (CartPole's step never reads masscart) or half the physics.
+_DERIVED = {
+    "CartPole-v1": (("total_mass", ("masscart", "masspole"), lambda p: p.masscart + p.masspole),
+                    ("polemass_length", ("masspole", "length"), lambda p: p.masspole * p.length)),
+}
+
+
+def check_params(name: str, params: Any) -> None:
+    """Refuses env params whose derived fields disagree with their sources (see ``_DERIVED``)."""
+    import numpy as np
+
+    from ecjax import _checks
+
+    if not _checks.is_concrete(params):
+        return
+    for field, sources, derive in _DERIVED.get(name, ()):
+        have, want = np.asarray(getattr(params, field), np.float64), np.asarray(derive(params), np.float64)
+        if not np.allclose(have, want, rtol=1e-6, atol=0.0):
+            raise ValueError(
+                f"argument 'env_params.{field}' is {have.tolist()}, but {name} derives it from "
+                f"{' and '.join(sources)} ({want.tolist()}), and its step reads {field}, not them: set (or sweep, "
+                f"with zipped(...)) {field} together with {', '.join(sources)}")
+
+
 def make(name: str, **kwargs) -> tuple[Any, Any]:
     """``(env, params)`` for a supported game (see :data:`NAMES`); ``kwargs`` go to the env's constructor."""
     check_name(name)

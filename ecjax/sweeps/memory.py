@@ -71,7 +71,26 @@ def _peak(jaxpr) -> int:
 
 def agent_bytes(fn: Callable, *args: Any) -> int:
     """The estimated peak memory, in bytes, of one call ``fn(*args)`` (one agent, unbatched)."""
-    return _peak(jax.make_jaxpr(fn)(*args).jaxpr)
+    return trace(fn, *args)[0]
+
+
+def trace(fn: Callable, *args: Any) -> tuple[int, Any]:
+    """``(estimated peak bytes, output shapes)`` of one call ``fn(*args)``, from one trace (nothing runs)."""
+    closed, shapes = jax.make_jaxpr(fn, return_shape=True)(*args)
+    return _peak(closed.jaxpr), shapes
+
+
+def nbytes(x: Any) -> int:
+    """Bytes of an array or a ``jax.ShapeDtypeStruct``."""
+    return _bytes([x])
+
+
+def check_host(what: str, need: int, budget: int, agents: int) -> None:
+    """Refuses, before it is allocated, host memory a sweep would keep beyond its budget."""
+    if need > budget:
+        raise ValueError(f"argument 'memory_budget': {what} for {agents:,} agents need about {human(need)} on the "
+                         f"host ({human(need / max(agents, 1))} per agent), over the budget of {human(budget)}; "
+                         "raise the budget, or sweep fewer seeds or grid points per call")
 
 
 def available_bytes() -> int:
@@ -106,12 +125,13 @@ def parse_budget(budget: int | float | str | None) -> int:
                     value = float(s[: -len(u)])
                 except ValueError:
                     break
-                if value > 0:
+                if value > 0 and math.isfinite(value * units[u]):
                     return int(value * units[u])
                 break
         raise ValueError(f"argument 'memory_budget' must be a positive byte count or a size such as '8GiB' or "
                          f"'500MB'; got {budget!r}")
-    if isinstance(budget, bool) or not isinstance(budget, (int, float, np.integer, np.floating)) or budget <= 0:
+    if (isinstance(budget, bool) or not isinstance(budget, (int, float, np.integer, np.floating))
+            or not math.isfinite(budget) or budget <= 0):
         raise ValueError(f"argument 'memory_budget' must be a positive byte count or a size such as '8GiB'; "
                          f"got {budget!r}")
     return int(budget)

@@ -33,37 +33,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ecjax.sweeps import distributed, memory
+from ecjax.sweeps import distributed, fields, memory
 from ecjax.sweeps.progress import Progress, reporting
 from ecjax.sweeps.resume import ChunkStore, fingerprint
 from ecjax.sweeps.grid import Grid, as_grid, point_hash
 from ecjax.sweeps.result import SweepResult
 
-
-def _get(config: Any, path: str) -> Any:
-    obj = config
-    for part in path.split("."):
-        if not dataclasses.is_dataclass(obj) or part not in {f.name for f in dataclasses.fields(obj)}:
-            fields = sorted(f.name for f in dataclasses.fields(obj)) if dataclasses.is_dataclass(obj) else []
-            raise ValueError(f"unknown grid axis '{path}': {type(obj).__name__} has no field '{part}' (fields: {fields})")
-        obj = getattr(obj, part)
-    return obj
-
-
-def _set(config: Any, path: str, value: Any) -> Any:
-    head, _, rest = path.partition(".")
-    if not rest:
-        return config.replace(**{head: value})
-    return config.replace(**{head: _set(getattr(config, head), rest, value)})
-
-
-def _is_static(config: Any, path: str) -> bool:
-    obj = config
-    parts = path.split(".")
-    for part in parts[:-1]:
-        obj = getattr(obj, part)
-    f = {f.name: f for f in dataclasses.fields(obj)}[parts[-1]]
-    return not f.metadata.get("pytree_node", True)
+validate = fields.validate  # kept here too: sweep's own entry point for "check a grid against a config"
 
 
 def agent_keys(seeds: np.ndarray, hashes: np.ndarray) -> jax.Array:
@@ -73,13 +49,21 @@ def agent_keys(seeds: np.ndarray, hashes: np.ndarray) -> jax.Array:
     )
 
 
-def _seeds(seeds: int | Sequence[int]) -> np.ndarray:
+def _seed_count(seeds: int | Sequence[int]) -> int:
+    """How many seeds, checked before any array of them is made (a count of 10**9 allocates nothing)."""
     if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
         if seeds < 1:
             raise ValueError(f"argument 'seeds' must be >= 1 (a count) or a list of seeds; got {seeds}")
-        return np.arange(int(seeds), dtype=np.int64)
-    if isinstance(seeds, (str, bytes, float)) or not hasattr(seeds, "__iter__"):
+        return int(seeds)
+    if isinstance(seeds, (str, bytes, float)) or not hasattr(seeds, "__len__"):
         raise ValueError(f"argument 'seeds' must be a count >= 1 or a list of seeds; got {seeds!r}")
+    return len(seeds)
+
+
+def _seeds(seeds: int | Sequence[int]) -> np.ndarray:
+    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+        return np.arange(_seed_count(seeds), dtype=np.int64)
+    _seed_count(seeds)
     arr = np.asarray(list(seeds))
     if arr.size == 0:
         raise ValueError("argument 'seeds' is empty; give a count >= 1 or a list of non-negative integers")
@@ -90,33 +74,117 @@ def _seeds(seeds: int | Sequence[int]) -> np.ndarray:
     return arr.astype(np.int64)
 
 
-def _check_values(config: Any, name: str, values: np.ndarray) -> None:
-    """An axis' values must fit the config field's shape; each value must pass ``config.check()``."""
-    current = _get(config, name)
-    want = np.shape(current)
-    if values.shape[1:] != want:
-        raise ValueError(
-            f"grid axis '{name}' has values of shape {values.shape[1:]} but config field '{name}' has shape {want}"
-        )
+def _check_int(name: str, value: Any, minimum: int) -> None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum):
+        raise ValueError(f"argument '{name}' must be None or an integer >= {minimum}; got {value!r}")
 
 
-def validate(config: Any, grid: Grid) -> None:
-    """Checks names, shapes and (via ``config.check()`` if defined) every axis value, before any work."""
-    check = getattr(config, "check", None)
-    for a in grid.axes:
-        _check_values(config, a.name, a.values)
-    if check is None:
-        return
-    check()
-    for a in grid.axes:
-        for v in a.values:
-            _set(config, a.name, _cast_like(_get(config, a.name), v)).check()
+def _check_options(run, g: Grid, *, progress, resume, step_axes, batch_size, chunk_size, common_random_numbers,
+                   split_axes) -> None:
+    """The sweep's own arguments (the grid's values are checked against the config separately)."""
+    if not callable(run):
+        raise TypeError(f"argument 'run' must be a function run(config, key) -> metrics; got {type(run).__name__}")
+    if not isinstance(progress, bool):
+        raise ValueError(f"argument 'progress' must be True or False; got {progress!r}")
+    if resume is not None and os.path.exists(resume) and not os.path.isdir(resume):
+        raise ValueError(f"argument 'resume' must be a folder; {resume} is a file")
+    if step_axes is not None and (not isinstance(step_axes, Mapping)
+                                  or any(np.ndim(v) != 1 for v in step_axes.values())):
+        raise ValueError("argument 'step_axes' must map metric names to 1-d arrays of steps")
+    _check_int("batch_size", batch_size, 2)
+    _check_int("chunk_size", chunk_size, 2)
+    for arg, names in (("common_random_numbers", common_random_numbers), ("split_axes", split_axes)):
+        for n in names:
+            if n not in g.names:
+                raise ValueError(f"argument '{arg}' names '{n}', which is not a grid axis ({list(g.names)})")
 
 
-def _cast_like(current: Any, value: Any) -> Any:
-    if isinstance(current, (bool, int, float, str)) or current is None:
-        return value.item() if isinstance(value, np.ndarray) and value.ndim == 0 else value
-    return jnp.asarray(value, dtype=jnp.asarray(current).dtype)
+@dataclasses.dataclass
+class _Rows:
+    """Every agent of the sweep, in product order with seeds innermost."""
+
+    vals: dict[str, np.ndarray]      # {axis: [N, ...]} each row's value
+    seeds: np.ndarray                # [N]
+    hashes: np.ndarray               # [N] the grid-point hash folded into each key
+    keys: np.ndarray                 # [N, 2] uint32 raw key data (plain arrays travel to other processes)
+    index: dict[str, np.ndarray]     # {axis: [N]} each row's index into its axis
+
+
+def _rows(g: Grid, seeds: np.ndarray, common_random_numbers: Sequence[str]) -> _Rows:
+    n_seeds = seeds.size
+    pts = g.points()
+    key_names = [n for n in g.names if n not in set(common_random_numbers)]
+    hashes = np.array([point_hash(key_names, [pts[n][i] for n in key_names]) for i in range(g.size)], dtype=np.int64)
+    row_seeds, row_hash = np.tile(seeds, g.size), np.repeat(hashes, n_seeds)
+    return _Rows(vals={k: np.repeat(v, n_seeds, axis=0) for k, v in pts.items()}, seeds=row_seeds, hashes=row_hash,
+                 keys=np.asarray(jax.random.key_data(agent_keys(row_seeds, row_hash))),
+                 index={k: np.repeat(v, n_seeds) for k, v in g.indices().items()})
+
+
+def _row_bytes(g: Grid) -> int:
+    """Host bytes per row before any result: seed, hash, key, and each axis' value and index."""
+    return 8 + 8 + 8 + sum(8 + a.values[0].nbytes for a in g.axes)
+
+
+@dataclasses.dataclass
+class _Group:
+    """The rows sharing one combination of static values: one compiled program."""
+
+    rows: np.ndarray                 # [n] row numbers
+    config: Any                      # the config with the group's static values set
+    batched: dict[str, np.ndarray]   # {traced axis: [n, ...]} values, in the field's dtype
+    agent_bytes: int                 # one agent's estimated peak (memory.trace)
+    outputs: dict[str, jax.ShapeDtypeStruct]  # one agent's flattened metrics
+
+
+def _groups(config: Any, rows: _Rows, static_names: list[str], traced_names: list[str], one, bar) -> list[_Group]:
+    """One group per combination of static values, in order of first appearance, each traced once."""
+    value_key = lambda v: v.item() if v.ndim == 0 else tuple(v.ravel().tolist())
+    combos: dict[tuple, list[int]] = {}
+    for i in range(rows.seeds.size):
+        combos.setdefault(tuple(value_key(rows.vals[n][i]) for n in static_names), []).append(i)
+    out = []
+    for members in combos.values():
+        idx = np.asarray(members)
+        cfg = config
+        for n in static_names:
+            cfg = fields.replace(cfg, n, fields.cast(config, n, rows.vals[n][idx[0]]))
+        batched = {n: np.asarray(rows.vals[n][idx], dtype=jnp.asarray(fields.get(config, n)).dtype)
+                   for n in traced_names}
+        with reporting(bar):  # tracing declares the learner's steps to the progress bar
+            peak, shapes = memory.trace(one, cfg, {n: v[0] for n, v in batched.items()}, rows.keys[idx[0]])
+        out.append(_Group(idx, cfg, batched, peak, _flatten(shapes, leaf=lambda x: x)))
+    return out
+
+
+def _allocate(groups: list[_Group], N: int) -> dict[str, np.ndarray]:
+    """The result arrays, filled chunk by chunk: ``[N, ...]``, or ``[N]`` of arrays where static axes
+    change a metric's shape."""
+    names = list(groups[0].outputs)
+    metrics = {}
+    for name in names:
+        shapes = {(tuple(g.outputs[name].shape), np.dtype(g.outputs[name].dtype)) for g in groups}
+        if len(shapes) == 1:
+            shape, dtype = shapes.pop()
+            metrics[name] = np.empty((N, *shape), dtype)
+        else:
+            metrics[name] = np.empty(N, dtype=object)
+    return metrics
+
+
+def _fill(metrics: dict[str, np.ndarray], rows: np.ndarray, flat: dict[str, np.ndarray]) -> None:
+    for k, v in flat.items():
+        if metrics[k].dtype == object:
+            for j, r in enumerate(rows):
+                metrics[k][r] = v[j]
+        else:
+            metrics[k][rows] = v
+
+
+def _host_bytes(groups: list[_Group], g: Grid, N: int) -> int:
+    """What the sweep keeps on the host: its rows and every agent's results."""
+    results = sum(g_.rows.size * sum(memory.nbytes(s) for s in g_.outputs.values()) for g_ in groups)
+    return N * _row_bytes(g) + results
 
 
 def sweep(
@@ -164,11 +232,13 @@ def sweep(
         host devices, one thread each.  Each device's block holds at least two agents.  After
         ``jax.distributed.initialize`` (several processes or hosts), ``None`` and ``"all"`` mean every
         device of every process (:mod:`ecjax.sweeps.distributed`).
-      memory_budget: bytes one compiled call may use (an int, or ``"8GiB"``, ``"500MB"``); default
-        half the memory available now.  Before compiling, one agent's memory is estimated from its
-        jaxpr (:mod:`ecjax.sweeps.memory`); agents that would not fit in one call run in chunks of
-        as many as fit, one after the other through the same compiled function.  A sweep whose
-        single agent does not fit is refused, with the estimate in the message.
+      memory_budget: bytes the sweep may use (an int, or ``"8GiB"``, ``"500MB"``); default half the
+        memory available now.  It bounds what the sweep keeps on the host (its rows and every agent's
+        results, counted before anything is allocated) plus one compiled call: before compiling, one
+        agent's memory is estimated from its jaxpr (:mod:`ecjax.sweeps.memory`), and agents that
+        would not fit in what the host tables leave run in chunks of as many as fit, one after the
+        other through the same compiled function.  A sweep whose host tables, or single agent, do
+        not fit is refused before any work, with the figures in the message.
       chunk_size: at most this many agents per compiled call (default: as many as the budget allows).
         Per-agent results never depend on the chunking for the tabular learners (bitwise); for the
         deep learners they are bitwise for the same chunk size (XLA CPU may round differently
@@ -189,40 +259,42 @@ def sweep(
       product order and seeds innermost.
 
     Raises:
-      ValueError: unknown axis names, empty or mismatched axes, values that fail
-        ``config.check()``, or bad seeds; raised before anything is compiled.
+      ValueError: unknown axis names, empty or mismatched axes, values that are not of their
+        field's type (a float on an integer leaf, an unknown criterion name) or fail
+        ``config.check()`` (:mod:`ecjax.sweeps.fields`), bad seeds, or a sweep too big for the
+        memory budget; raised before anything is compiled.
     """
-    if not callable(run):
-        raise TypeError(f"argument 'run' must be a function run(config, key) -> metrics; got {type(run).__name__}")
     g = as_grid(grid)
-    seeds_arr = _seeds(seeds)
-    if not isinstance(progress, bool):
-        raise ValueError(f"argument 'progress' must be True or False; got {progress!r}")
-    if resume is not None and os.path.exists(resume) and not os.path.isdir(resume):
-        raise ValueError(f"argument 'resume' must be a folder; {resume} is a file")
-    if step_axes is not None and (not isinstance(step_axes, Mapping)
-                                  or any(np.ndim(v) != 1 for v in step_axes.values())):
-        raise ValueError("argument 'step_axes' must map metric names to 1-d arrays of steps")
-    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer))
-                                   or batch_size < 2):
-        raise ValueError(f"argument 'batch_size' must be None or an integer >= 2; got {batch_size!r}")
-    for n in common_random_numbers:
-        if n not in g.names:
-            raise ValueError(f"argument 'common_random_numbers' names '{n}', which is not a grid axis ({list(g.names)})")
-    for n in split_axes:
-        if n not in g.names:
-            raise ValueError(f"argument 'split_axes' names '{n}', which is not a grid axis ({list(g.names)})")
+    _check_options(run, g, progress=progress, resume=resume, step_axes=step_axes, batch_size=batch_size,
+                   chunk_size=chunk_size, common_random_numbers=common_random_numbers, split_axes=split_axes)
+    n_seeds = _seed_count(seeds)
     mesh = _mesh(devices)
     # Every process of a multi-process sweep must plan the same chunks: process 0's budget is used.
     budget = distributed.same_everywhere(memory.parse_budget(memory_budget))
-    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer))
-                                   or chunk_size < 2):
-        raise ValueError(f"argument 'chunk_size' must be None or an integer >= 2; got {chunk_size!r}")
     if pad_to is not None and (isinstance(pad_to, bool) or not isinstance(pad_to, (int, np.integer)) or pad_to < 2
                                or pad_to % (1 if mesh is None else mesh.size)):
         raise ValueError(f"argument 'pad_to' must be None or an integer >= 2 and a multiple of the device count; "
                          f"got {pad_to!r}")
-    validate(config, g)
+    g = fields.prepare(config, g)
+    N = g.size * n_seeds
+    memory.check_host("the sweep's rows (keys, seeds, axis values)", N * _row_bytes(g), budget, N)
+    seeds_arr = _seeds(seeds)
+    fields.validate(config, g)
+
+    t0 = time.perf_counter()
+    rows = _rows(g, seeds_arr, common_random_numbers)
+    static_names = [n for n in g.names if fields.is_static(config, n) or n in split_axes]
+    traced_names = [n for n in g.names if n not in static_names]
+
+    def one(c, vals, key_data):
+        for n, v in vals.items():
+            c = fields.replace(c, n, v)
+        return run(c, jax.random.wrap_key_data(key_data))
+
+    bar = Progress(N, name or "sweep", show=distributed.is_writer()) if progress else None
+    groups = _groups(config, rows, static_names, traced_names, one, bar)
+    host = _host_bytes(groups, g, N)
+    memory.check_host("the sweep's rows and results", host, budget, N)
     store = None
     if resume is not None:
         settings = {"common_random_numbers": list(common_random_numbers), "split_axes": list(split_axes),
@@ -231,129 +303,106 @@ def sweep(
                            writer=distributed.is_writer())
         distributed.barrier("ecjax.sweep.resume")  # process 0 has set the folder up before anyone reads it
 
-    P, n_seeds = g.size, seeds_arr.size
-    N = P * n_seeds
-    pts = g.points()
-    row_vals = {k: np.repeat(v, n_seeds, axis=0) for k, v in pts.items()}
-    row_seeds = np.tile(seeds_arr, P)
-    key_names = [n for n in g.names if n not in set(common_random_numbers)]
-    hashes_pt = np.array([point_hash(key_names, [pts[n][i] for n in key_names]) for i in range(P)], dtype=np.int64)
-    row_hash = np.repeat(hashes_pt, n_seeds)
-    # Raw key data (uint32 [N, 2]): plain arrays travel to other processes' devices; `one` wraps them.
-    keys = np.asarray(jax.random.key_data(agent_keys(row_seeds, row_hash)))
+    metrics = _allocate(groups, N)
+    runner = _Runner(one, mesh, store, bar, budget - host, budget, batch_size, chunk_size, pad_to, rows.keys, metrics)
+    for gi, group in enumerate(groups):
+        runner.run_group(gi, group)
+    if bar is not None:
+        bar.close()
+    return SweepResult(
+        grid=g,
+        axes=rows.vals,
+        seeds=rows.seeds,
+        key_hash=rows.hashes,
+        metrics=metrics,
+        step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()},
+        timing={"compile_s": runner.compile_s, "run_s": runner.run_s, "wall_s": time.perf_counter() - t0,
+                "chunks": runner.chunks, "chunks_run": runner.chunks_run, "memory_budget": budget,
+                "host_bytes": host, "calls": runner.plan},
+        name=name,
+        axis_index=rows.index,
+    )
 
-    static_names = [n for n in g.names if _is_static(config, n) or n in split_axes]
-    traced_names = [n for n in g.names if n not in static_names]
-    for n in traced_names:
-        if row_vals[n].dtype.kind == "U":
-            raise ValueError(f"grid axis '{n}' holds strings, but config field '{n}' is a traced (numeric) leaf")
-    # One compiled call per combination of static values (shapes, choices); one jit(vmap) each.
-    value_key = lambda v: v.item() if v.ndim == 0 else tuple(v.ravel().tolist())
-    static_rows = [tuple(value_key(row_vals[n][i]) for n in static_names) for i in range(N)]
-    groups: dict[tuple, list[int]] = {}
-    for i, combo in enumerate(static_rows):
-        groups.setdefault(combo, []).append(i)
 
-    t0 = time.perf_counter()
-    compile_s = run_s = 0.0
-    chunks = chunks_run = 0
-    plan: list[dict[str, int]] = []
-    pieces: list[tuple[np.ndarray, Any]] = []
-    bar = Progress(N, name or "sweep", show=distributed.is_writer()) if progress else None
-    for gi, rows in enumerate(groups.values()):
-        rows = np.asarray(rows)
-        cfg = config
-        for n in static_names:
-            cfg = _set(cfg, n, _cast_like(_get(config, n), row_vals[n][rows[0]]))
-        batched = {n: jnp.asarray(row_vals[n][rows], dtype=jnp.asarray(_get(config, n)).dtype) for n in traced_names}
+class _Runner:
+    """Runs each group's agents chunk by chunk through one compiled call, into the result arrays."""
 
-        def one(c, vals, key_data):
-            for n, v in vals.items():
-                c = _set(c, n, v)
-            return run(c, jax.random.wrap_key_data(key_data))
+    def __init__(self, one, mesh, store, bar, device_budget, budget, batch_size, chunk_size, pad_to, keys, metrics):
+        self.one, self.mesh, self.store, self.bar = one, mesh, store, bar
+        self.device_budget, self.budget = device_budget, budget
+        self.batch_size, self.chunk_size, self.pad_to = batch_size, chunk_size, pad_to
+        self.keys, self.metrics = keys, metrics
+        self.D = 1 if mesh is None else mesh.size
+        self.compile_s = self.run_s = 0.0
+        self.chunks = self.chunks_run = 0
+        self.plan: list[dict[str, Any]] = []
 
-        n = rows.size
-        D = 1 if mesh is None else mesh.size
-        one_vals = jax.tree.map(lambda v: v[0], batched)
-        with reporting(bar):  # tracing declares the learner's steps to the progress bar
-            per_agent = memory.agent_bytes(one, cfg, one_vals, keys[rows[0]])
-        stored = store.width(gi) if store is not None else None
-        stored = pad_to if pad_to is not None else stored
-        if stored is not None:  # resuming (the first run's widths) or padding to a given width
-            width = stored
-            bs = None if batch_size is None or batch_size >= width // D else batch_size
-        else:
-            width, bs = _chunk_width(n, D, batch_size, chunk_size, per_agent, budget)
+    def _args(self, group: _Group, start: int, width: int):
+        chunk = group.rows[start:start + width]
+        # Pad to the chunk width (>= 2 agents per device, a multiple of the slice) with copies of the last one.
+        pad = np.concatenate([np.arange(chunk.size), np.full(width - chunk.size, chunk.size - 1)])
+        vals = {n: v[start:start + width][pad] for n, v in group.batched.items()}
+        return chunk, distributed.place((group.config, vals, self.keys[chunk][pad]), self.mesh)
 
-        def chunk_args(start, width):
-            chunk = rows[start:start + width]
-            # Pad to the chunk width (>= 2 agents per device, a multiple of the slice) with copies of the last one.
-            pad = np.concatenate([np.arange(chunk.size), np.full(width - chunk.size, chunk.size - 1)])
-            return chunk, distributed.place(
-                (cfg, jax.tree.map(lambda v: v[start:start + width][pad], batched), keys[chunk][pad]), mesh)
+    def _compile(self, group: _Group, width: int, bs: int | None):
+        tc = time.perf_counter()
+        with reporting(self.bar):
+            fn = jax.jit(_sharded(_batched(self.one, bs), self.mesh))
+            compiled = fn.lower(*self._args(group, 0, width)[1]).compile()
+        self.compile_s += time.perf_counter() - tc
+        return compiled, _xla_bytes(compiled)
 
-        def compile_for(width, bs):
-            nonlocal compile_s
-            tc = time.perf_counter()
-            with reporting(bar):
-                compiled = jax.jit(_sharded(_batched(one, bs), mesh)).lower(*chunk_args(0, width)[1]).compile()
-            compile_s += time.perf_counter() - tc
-            return compiled, _xla_bytes(compiled)
+    def _width(self, gi: int, group: _Group) -> tuple[int, int | None, bool]:
+        """The chunk width and ``lax.map`` slice: a resumed sweep's, ``pad_to``, or planned from the budget."""
+        stored = self.pad_to if self.pad_to is not None else (self.store.width(gi) if self.store else None)
+        if stored is not None:
+            bs = None if self.batch_size is None or self.batch_size >= stored // self.D else self.batch_size
+            return stored, bs, True
+        width, bs = _chunk_width(group.rows.size, self.D, self.batch_size, self.chunk_size, group.agent_bytes,
+                                 self.device_budget, self.budget)
+        return width, bs, False
 
+    def run_group(self, gi: int, group: _Group) -> None:
+        n = group.rows.size
+        width, bs, fixed = self._width(gi, group)
         compiled = xla_bytes = None
-        if store is None or any(store.load(gi, s0, width) is None for s0 in range(0, n, width)):
-            compiled, xla_bytes = compile_for(width, bs)
-            for _ in range(3 if stored is None else 0):
-                if xla_bytes is None or xla_bytes <= budget:
+        if self.store is None or any(self.store.load(gi, s0, width) is None for s0 in range(0, n, width)):
+            compiled, xla_bytes = self._compile(group, width, bs)
+            for _ in range(0 if fixed else 3):
+                if xla_bytes is None or xla_bytes <= self.device_budget:
                     break
                 # XLA needs more than the estimate: replan from its own figure (5% margin), compile again.
-                measured = max(per_agent, int(1.05 * xla_bytes / width))
-                new_width, new_bs = _chunk_width(n, D, batch_size, chunk_size, measured, budget)
+                measured = max(group.agent_bytes, int(1.05 * xla_bytes / width))
+                new_width, new_bs = _chunk_width(n, self.D, self.batch_size, self.chunk_size, measured,
+                                                 self.device_budget, self.budget)
                 if new_width >= width:
                     break
                 width, bs = new_width, new_bs
-                compiled, xla_bytes = compile_for(width, bs)
+                compiled, xla_bytes = self._compile(group, width, bs)
             distributed.check_same(width, "chunk width")
-        if store is not None:
-            store.set_width(gi, width)
-        per_callback = bs or width // D  # agents behind one progress callback: a device's block, or a slice
+        if self.store is not None:
+            self.store.set_width(gi, width)
+        per_callback = bs or width // self.D  # agents behind one progress callback: a device's block, or a slice
         for start in range(0, n, width):
-            chunk, args = chunk_args(start, width)
-            flat = store.load(gi, start, width) if store is not None else None
+            chunk, args = self._args(group, start, width)
+            flat = self.store.load(gi, start, width) if self.store is not None else None
             loaded = flat is not None
             if not loaded:
-                if bar is not None:
-                    bar.start_chunk(chunk.size, width, per_callback)
+                if self.bar is not None:
+                    self.bar.start_chunk(chunk.size, width, per_callback)
                 tr = time.perf_counter()
                 out = distributed.gather(jax.block_until_ready(compiled(*args)))
-                run_s += time.perf_counter() - tr
+                self.run_s += time.perf_counter() - tr
                 flat = {k: v[: chunk.size] for k, v in _flatten(out).items()}
-                if store is not None:
-                    store.save(gi, start, width, flat)
-                chunks_run += 1
-            if bar is not None:
-                bar.end_chunk(chunk.size, ran=not loaded)
-            pieces.append((chunk, flat))
-            chunks += 1
-        plan.append({"agents": int(n), "chunk_width": int(width), "agent_bytes_estimate": int(per_agent),
-                     "xla_agent_bytes": None if xla_bytes is None else int(-(-xla_bytes // width))})
-
-    if bar is not None:
-        bar.close()
-    metrics = _assemble(pieces, N)
-    return SweepResult(
-        grid=g,
-        axes=row_vals,
-        seeds=row_seeds,
-        key_hash=row_hash,
-        metrics=metrics,
-        step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()},
-        timing={"compile_s": compile_s, "run_s": run_s, "wall_s": time.perf_counter() - t0, "chunks": chunks,
-                "chunks_run": chunks_run,
-                "memory_budget": budget, "calls": plan},
-        name=name,
-        axis_index={k: np.repeat(v, n_seeds) for k, v in g.indices().items()},
-    )
+                if self.store is not None:
+                    self.store.save(gi, start, width, flat)
+                self.chunks_run += 1
+            if self.bar is not None:
+                self.bar.end_chunk(chunk.size, ran=not loaded)
+            _fill(self.metrics, chunk, flat)
+            self.chunks += 1
+        self.plan.append({"agents": int(n), "chunk_width": int(width), "agent_bytes_estimate": int(group.agent_bytes),
+                          "xla_agent_bytes": None if xla_bytes is None else int(-(-xla_bytes // width))})
 
 
 def _xla_bytes(compiled) -> int | None:
@@ -366,15 +415,23 @@ def _xla_bytes(compiled) -> int | None:
 
 
 def _chunk_width(n: int, D: int, batch_size: int | None, chunk_size: int | None, per_agent: int,
-                 budget: int) -> tuple[int, int | None]:
-    """Agents per compiled call (a multiple of D, >= 2 per device, a multiple of the slice) and the slice."""
-    fit = budget // max(per_agent, 1)
+                 budget: int, total_budget: int | None = None) -> tuple[int, int | None]:
+    """Agents per compiled call (a multiple of D, >= 2 per device, a multiple of the slice) and the slice.
+
+    ``budget`` is what a call may use: the memory budget less the sweep's host tables
+    (``total_budget``, for the message).
+    """
+    fit = max(budget, 0) // max(per_agent, 1)
     smallest = 2 * D if batch_size is None else D * -(-2 // batch_size) * batch_size
     if fit < smallest:
+        left = "" if total_budget is None or total_budget == budget else (
+            f" ({memory.human(max(budget, 0))} of the {memory.human(total_budget)} budget left after the sweep's "
+            "host tables)")
         raise ValueError(
             f"argument 'memory_budget': one agent needs about {memory.human(per_agent)} (estimated from its "
             f"program), and a call holds at least {smallest} agent(s) ({D} device(s), >= 2 agents each); the "
-            f"budget is {memory.human(budget)}. Raise the budget or shrink the agent (e.g. its replay buffer).")
+            f"budget for a call is {memory.human(max(budget, 0))}{left}. Raise the budget or shrink the agent "
+            "(e.g. its replay buffer).")
     want = min(n, fit, chunk_size if chunk_size is not None else n)
     per_device = max(2, -(-want // D))
     bs = None if batch_size is None or batch_size >= per_device else batch_size
@@ -431,33 +488,15 @@ def _batched(one: Callable, batch_size: int | None) -> Callable:
     return lambda c, vals, keys: jax.lax.map(lambda vk: one(c, *vk), (vals, keys), batch_size=batch_size)
 
 
-def _flatten(tree: Any, prefix: str = "") -> dict[str, np.ndarray]:
+def _flatten(tree: Any, prefix: str = "", leaf: Callable[[Any], Any] = np.asarray) -> dict[str, Any]:
+    """``{"a.b": leaf(x)}`` for a pytree of metrics (dicts, dataclasses, tuples), dotted names."""
     if isinstance(tree, Mapping):
         out = {}
         for k, v in tree.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
+            out.update(_flatten(v, f"{prefix}{k}.", leaf))
         return out
     if dataclasses.is_dataclass(tree):
-        return _flatten({f.name: getattr(tree, f.name) for f in dataclasses.fields(tree)}, prefix)
+        return _flatten({f.name: getattr(tree, f.name) for f in dataclasses.fields(tree)}, prefix, leaf)
     if isinstance(tree, (tuple, list)):
-        return _flatten({str(i): v for i, v in enumerate(tree)}, prefix)
-    return {prefix[:-1] or "value": np.asarray(tree)}
-
-
-def _assemble(pieces, N) -> dict[str, np.ndarray]:
-    flat = [(rows, _flatten(out)) for rows, out in pieces]
-    names = list(flat[0][1])
-    metrics = {}
-    for n in names:
-        first = flat[0][1][n]
-        if all(f[n].shape[1:] == first.shape[1:] for _, f in flat):
-            arr = np.empty((N, *first.shape[1:]), dtype=first.dtype)
-            for rows, f in flat:
-                arr[rows] = f[n]
-        else:  # static axes changed a curve's length: keep one array per row
-            arr = np.empty(N, dtype=object)
-            for rows, f in flat:
-                for j, r in enumerate(rows):
-                    arr[r] = f[n][j]
-        metrics[n] = arr
-    return metrics
+        return _flatten({str(i): v for i, v in enumerate(tree)}, prefix, leaf)
+    return {prefix[:-1] or "value": leaf(tree)}

@@ -22,12 +22,12 @@ import numpy as np
 from flax import struct
 
 from ecjax import _checks
-from ecjax._numerics import ordered_dot, ordered_sum
+from ecjax._numerics import ordered_cumsum, ordered_dot, ordered_sum
 from ecjax.sweeps import progress
 from ecjax import criterion as crit
 from ecjax.dp import alpha as al
 from ecjax.dp import operators as bm
-from ecjax.dp.mdp import FiniteMDP, assert_mdp_shapes, check_mdp, check_policy
+from ecjax.dp.mdp import FiniteMDP, check_mdp, check_mdp_values, check_policy
 
 
 @struct.dataclass
@@ -35,9 +35,10 @@ class SamplingTables:
     """The MDP in the form a sampler wants: each distribution cut to its support.
 
     ``succ[S, A, B]`` and ``succ_cdf[S, A, B]`` hold the B-largest support of every
-    ``P(·|s, a)`` (B = the largest support size, padded with zero mass), so a draw
-    costs O(B) instead of O(S): B = 1 on deterministic MDPs such as T-Cliff-Walking.
-    Built on the host by :func:`sampling_tables`; sampling from them is exact.
+    ``P(·|s, a)`` (B = the config's static ``max_successors``, padded with zero mass), so a
+    draw costs O(B) instead of O(S): B = 1 on deterministic MDPs such as T-Cliff-Walking.
+    ``p0_succ, p0_cdf [B0]`` do the same for the start distribution, ``pi0_cdf [S, A]`` for π0.
+    Sampling from them is exact whenever every support fits (``QLearningConfig.check``).
     """
 
     succ: jax.Array
@@ -47,26 +48,32 @@ class SamplingTables:
     pi0_cdf: jax.Array
 
 
-def _support(p: np.ndarray, B: int) -> tuple[np.ndarray, np.ndarray]:
-    order = np.argsort(-p, axis=-1, kind="stable")[..., :B]
-    mass = np.take_along_axis(p, order, axis=-1)
-    cdf = np.cumsum(mass, axis=-1)
-    cdf[..., -1] = np.maximum(cdf[..., -1], 1.0)  # round-off: the last supported entry closes the distribution
-    return order.astype(np.int32), cdf
+def _support(p: jax.Array, size: int) -> tuple[jax.Array, jax.Array]:
+    """The ``size`` largest entries of each distribution ``p[..., n]`` (ties by index) and their cumsum."""
+    order = jnp.argsort(-p, axis=-1, stable=True)[..., :size]
+    cdf = ordered_cumsum(jnp.take_along_axis(p, order, axis=-1))
+    # Round-off: the last supported entry closes the distribution.
+    cdf = cdf.at[..., -1].set(jnp.maximum(cdf[..., -1], 1.0))
+    return order.astype(jnp.int32), cdf
 
 
-def sampling_tables(mdp: FiniteMDP, pi0) -> SamplingTables:
-    """Host-side: the supports and cumulative sums of P, p0 and π0 (see :class:`SamplingTables`)."""
-    P, p0 = np.asarray(mdp.P, np.float64), np.asarray(mdp.p0, np.float64)
-    B = int(max(1, (P > 0).sum(-1).max()))
-    succ, succ_cdf = _support(P, B)
-    p0_succ, p0_cdf = _support(p0, int(max(1, (p0 > 0).sum())))
-    dtype = mdp.r.dtype
-    return SamplingTables(
-        succ=jnp.asarray(succ), succ_cdf=jnp.asarray(succ_cdf, dtype),
-        p0_succ=jnp.asarray(p0_succ), p0_cdf=jnp.asarray(p0_cdf, dtype),
-        pi0_cdf=jnp.asarray(np.cumsum(np.asarray(pi0, np.float64), -1), dtype),
-    )
+def sampling_tables(cfg: "QLearningConfig") -> SamplingTables:
+    """The sampler's view of ``cfg.mdp`` and ``cfg.pi0``: jittable, computed inside ``train``.
+
+    Derived from the config's leaves where it runs, so a swept (or ``replace``-d) ``mdp.*`` or
+    ``pi0`` is the one the agent samples from, as well as the one it is evaluated on.
+    """
+    mdp = cfg.mdp
+    succ, succ_cdf = _support(mdp.P, cfg.max_successors)
+    p0_succ, p0_cdf = _support(mdp.p0, cfg.max_starts)
+    return SamplingTables(succ=succ, succ_cdf=succ_cdf, p0_succ=p0_succ, p0_cdf=p0_cdf,
+                          pi0_cdf=ordered_cumsum(jnp.asarray(cfg.pi0, mdp.r.dtype)))
+
+
+def support_sizes(mdp: FiniteMDP) -> tuple[int, int]:
+    """Host-side: the largest support of any ``P(·|s, a)`` and the support of ``p0``."""
+    P, p0 = np.asarray(mdp.P), np.asarray(mdp.p0)
+    return int(max(1, (P > 0).sum(-1).max())), int(max(1, (p0 > 0).sum()))
 
 
 @struct.dataclass
@@ -89,15 +96,15 @@ class QLearningConfig:
       eval_every: K, steps between exact evaluations (static; divides num_steps).
       max_episode_steps: step cap per episode, 0 for none (static).
       max_episodes: how many episode returns are kept (static).
-      tables: the sampler's view of ``mdp`` and ``pi0`` (:func:`sampling_tables`; built by
-        :func:`qlearning_config`).
+      max_successors: B, the largest support of any ``P(·|s, a)`` the sampler allows (static;
+        :func:`qlearning_config` sets it from ``mdp``; a swept ``mdp.P`` must fit it).
+      max_starts: the largest support of ``mdp.p0`` the sampler allows (static, likewise).
     """
 
     mdp: FiniteMDP
     pi0: jax.Array
     alpha: jax.Array
-    tables: SamplingTables
-    criterion: jax.Array = 0
+    criterion: jax.Array = crit.field()
     lr: jax.Array = 0.5
     lr_power: jax.Array = 0.0
     q_init: jax.Array = 0.0
@@ -107,10 +114,16 @@ class QLearningConfig:
     eval_every: int = struct.field(pytree_node=False, default=1_000)
     max_episode_steps: int = struct.field(pytree_node=False, default=0)
     max_episodes: int = struct.field(pytree_node=False, default=1_000)
+    max_successors: int = struct.field(pytree_node=False, default=1)
+    max_starts: int = struct.field(pytree_node=False, default=1)
+
+    def unused(self) -> dict[str, str]:
+        """Leaves that the static settings leave unused (a sweep refuses axes over them)."""
+        return {} if self.decaying_lr else {"lr_power": "decaying_lr is False (a constant step size)"}
 
     def check(self) -> None:
         """Refuses bad values before any work (see :mod:`ecjax._checks`)."""
-        assert_mdp_shapes(self.mdp)
+        check_mdp_values(self.mdp)
         S = self.mdp.num_states
         if np.shape(self.alpha) != (S,):
             raise ValueError(f"argument 'alpha' must be a state map α(s) of shape ({S},); got shape {np.shape(self.alpha)} "
@@ -133,6 +146,19 @@ class QLearningConfig:
             raise ValueError(f"argument 'eval_every' (K={self.eval_every}) must divide 'num_steps' ({self.num_steps})")
         _checks.check_positive_int("max_episode_steps", self.max_episode_steps, minimum=0)
         _checks.check_positive_int("max_episodes", self.max_episodes)
+        _checks.check_positive_int("max_successors", self.max_successors)
+        _checks.check_positive_int("max_starts", self.max_starts)
+        for name in ("max_successors", "max_starts"):
+            if getattr(self, name) > S:
+                raise ValueError(f"argument '{name}' must lie in [1, S={S}]; got {getattr(self, name)}")
+        if _checks.is_concrete(self.mdp.P, self.mdp.p0):
+            B, B0 = support_sizes(self.mdp)
+            for name, need, have in (("max_successors", B, self.max_successors), ("max_starts", B0, self.max_starts)):
+                if need > have:
+                    what = "P(.|s, a) has" if name == "max_successors" else "p0 has"
+                    raise ValueError(f"argument '{name}' is {have}, but mdp.{what} {need} possible outcomes; build the "
+                                     f"config with qlearning_config(..., {name}={need}) (a static field: it sizes "
+                                     "the sampler)")
 
 
 def qlearning_config(mdp: FiniteMDP, alpha=0.3, pi0=None, criterion="standard", **kw) -> QLearningConfig:
@@ -149,8 +175,11 @@ def qlearning_config(mdp: FiniteMDP, alpha=0.3, pi0=None, criterion="standard", 
     check_policy("pi0", pi0, mdp)
     if "lr_power" in kw and "decaying_lr" not in kw:
         kw["decaying_lr"] = bool(np.any(np.asarray(kw["lr_power"]) != 0))
+    B, B0 = support_sizes(mdp)
+    kw.setdefault("max_successors", B)
+    kw.setdefault("max_starts", B0)
     cfg = QLearningConfig(
-        mdp=mdp, pi0=pi0, alpha=jnp.broadcast_to(jnp.asarray(a, dtype), (S,)), tables=sampling_tables(mdp, pi0),
+        mdp=mdp, pi0=pi0, alpha=jnp.broadcast_to(jnp.asarray(a, dtype), (S,)),
         criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32), **kw,
     )
     cfg = cfg.replace(**{k: jnp.asarray(getattr(cfg, k), dtype) for k in ("lr", "lr_power", "q_init", "betas")})
@@ -191,16 +220,18 @@ def _sample_and_rest(cdf: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array
     return k, jnp.clip((u - lo) / jnp.where(width > 0, width, 1.0), 0.0, 1.0 - jnp.finfo(u.dtype).epsneg)
 
 
-def step(cfg: QLearningConfig, state: AgentState, u: jax.Array):
+def step(cfg: QLearningConfig, state: AgentState, u: jax.Array, tables: SamplingTables | None = None):
     """One step of the paper's two-stage exploration and the three updates.
 
     Args:
       u: ``[2]`` uniforms: one for the coin X_t and π0's draw, one for the transition and the restart
         (each second draw reuses its uniform's rescaled remainder, see :func:`_sample_and_rest`).
+      tables: ``sampling_tables(cfg)``, if already computed (``train`` computes them once).
     Returns:
       ``(state, (finished, return))``.
     """
-    mdp, alpha, pi0, tab = cfg.mdp, cfg.alpha, cfg.pi0, cfg.tables
+    mdp, alpha, pi0 = cfg.mdp, cfg.alpha, cfg.pi0
+    tab = sampling_tables(cfg) if tables is None else tables
     s, q, q_alpha = state.s, state.q, state.q_alpha
     is_sur = cfg.criterion == crit.SURROGATE
 
@@ -323,7 +354,7 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
       episodes finished in each block; NaN if none), ``episode_returns [max_episodes]``,
       ``episodes`` (count), the final ``q`` and ``q_alpha``, and the exact ``v_star_start``.
     """
-    mdp, tab = cfg.mdp, cfg.tables
+    mdp, tab = cfg.mdp, sampling_tables(cfg)
     exact = exact_solution(cfg)
     k_start, k_run = jax.random.split(key)
     state = init_state(cfg, tab.p0_succ[_sample(tab.p0_cdf, jax.random.uniform(k_start, dtype=mdp.r.dtype))])
@@ -336,7 +367,7 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
     def chunk(state, c):
         u = jax.random.uniform(jax.random.fold_in(k_run, c), (C, 2), dtype=mdp.r.dtype)
         progress.tick((c + 1) * C, cfg.num_steps, C)  # traces nothing unless a sweep shows progress
-        return jax.lax.scan(lambda st, ui: step(cfg, st, ui), state, u)
+        return jax.lax.scan(lambda st, ui: step(cfg, st, ui, tab), state, u)
 
     def block(state, b):
         episodes_before = state.episodes
