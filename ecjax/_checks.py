@@ -113,3 +113,11 @@ def check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
 def check_positive_int(name: str, value: Any, minimum: int = 1) -> None:
     if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < minimum:
         raise ValueError(f"argument '{name}' must be an integer >= {minimum}; got {value!r}")
+
+
+def check_scalars(obj: Any, names: tuple[str, ...]) -> None:
+    """Each named field of ``obj`` must be a scalar (``[]``): a hyperparameter, not an array."""
+    for name in names:
+        shape = np.shape(getattr(obj, name))
+        if shape != ():
+            raise ValueError(f"argument '{name}' must be a scalar; got shape {shape}")

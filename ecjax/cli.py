@@ -64,10 +64,26 @@ def _ddpg(settings: dict[str, Any]):
     return ddpg.train, ddpg.ddpg_config(kw.pop("env"), **kw)
 
 
+def _keys(module: str, cls: str, add: tuple[str, ...], drop: tuple[str, ...]) -> Callable[[], list[str]]:
+    """The config keys an experiment takes: its config class's fields, plus its builder's own arguments."""
+    def keys() -> list[str]:
+        import dataclasses
+        import importlib
+
+        names = {f.name for f in dataclasses.fields(getattr(importlib.import_module(module), cls))}
+        return sorted((names | set(add)) - set(drop))
+    return keys
+
+
 EXPERIMENTS: dict[str, Callable[[dict[str, Any]], tuple[Callable, Any]]] = {
     "cliff-qlearning": _cliff_qlearning,   # tabular Q / Expected / Surrogate α-Q-learning on T-Cliff-Walking
     "ddqn": _ddqn,                         # α-DDQN on a gymnax env (MinAtar, classic control, T-Cliff one-hot)
     "ddpg": _ddpg,                         # σ-DDPG on a Brax task or a toy task
+}
+KEYS: dict[str, Callable[[], list[str]]] = {
+    "cliff-qlearning": _keys("ecjax.tabular.qlearning", "QLearningConfig", ("gamma",), ("mdp",)),
+    "ddqn": _keys("ecjax.deep.ddqn", "DDQNConfig", ("env_kwargs",), ("env_params", "env_name")),
+    "ddpg": _keys("ecjax.deep.ddpg", "DDPGConfig", ("backend", "env_kwargs"), ("env_name",)),
 }
 
 
@@ -112,15 +128,14 @@ def resolve(args) -> dict[str, Any]:
         path = Path(args.config)
         if not path.is_file():
             raise ValueError(f"argument --config: no such file {path}")
-        with open(path, "rb") as f:
-            try:
+        try:
+            with open(path, "rb") as f:
                 spec = tomllib.load(f)
-            except tomllib.TOMLDecodeError as e:
-                raise ValueError(f"argument --config: {path} is not valid TOML ({e})") from None
-        unknown = set(spec) - {"experiment", "seeds", "config", "grid", "split_axes"}
-        if unknown:
-            raise ValueError(f"argument --config: unknown top-level keys {sorted(unknown)}; allowed: experiment, "
-                             "seeds, config, grid, split_axes")
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"argument --config: {path} is not valid TOML ({e})") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"argument --config: {path} is not UTF-8 text (TOML files are UTF-8)") from None
+        _check_toml(path, spec)
     experiment = args.experiment or spec.get("experiment")
     if experiment not in EXPERIMENTS:
         raise ValueError(f"argument EXPERIMENT must be one of {sorted(EXPERIMENTS)}; got {experiment!r}")
@@ -128,6 +143,10 @@ def resolve(args) -> dict[str, Any]:
     for item in args.set or []:
         k, v = _key_value(item, "--set")
         settings[k] = _value(v)
+    unknown = sorted(set(settings) - set(KEYS[experiment]()))
+    if unknown:
+        raise ValueError(f"argument --set / [config]: experiment '{experiment}' has no key(s) {unknown}; valid keys: "
+                         f"{', '.join(KEYS[experiment]())}")
     grid_spec = {k: parse_axis(k, v) for k, v in spec.get("grid", {}).items()}
     for item in args.grid or []:
         k, v = _key_value(item, "--grid")
@@ -139,33 +158,57 @@ def resolve(args) -> dict[str, Any]:
             "split_axes": list(spec.get("split_axes", []))}
 
 
-def build(spec: dict[str, Any]):
-    """``(run, config, grid)`` of a resolved spec; a scalar value on a vector field (α(s)) is broadcast."""
-    from ecjax.sweeps import fields, grid
+def _check_toml(path: Path, spec: dict[str, Any]) -> None:
+    """The config file's top-level keys and their types, named in the message."""
+    types = {"experiment": (str, "a string"), "seeds": (int, "a positive integer"), "config": (dict, "a table"),
+             "grid": (dict, "a table"), "split_axes": (list, "a list of axis names")}
+    unknown = set(spec) - set(types)
+    if unknown:
+        raise ValueError(f"argument --config: {path} has unknown top-level keys {sorted(unknown)}; allowed: "
+                         f"{', '.join(types)}")
+    for key, (cls, what) in types.items():
+        if key in spec and (not isinstance(spec[key], cls) or isinstance(spec[key], bool)):
+            raise ValueError(f"argument --config: in {path}, '{key}' must be {what}; got {spec[key]!r:.60}")
+    if not all(isinstance(n, str) for n in spec.get("split_axes", [])):
+        raise ValueError(f"argument --config: in {path}, 'split_axes' must be a list of axis names")
 
-    run, cfg = EXPERIMENTS[spec["experiment"]](spec["settings"])
-    return run, cfg, grid(*[fields.broadcast_axis(cfg, name, values) for name, values in spec["grid"].items()])
+
+def build(spec: dict[str, Any]):
+    """``(run, config, grid)`` of a resolved spec (the sweep broadcasts a scalar on a vector field, α(s))."""
+    from ecjax.sweeps import axis, grid
+
+    try:
+        run, cfg = EXPERIMENTS[spec["experiment"]](spec["settings"])
+    except TypeError as e:  # a value of the wrong kind for a config field (e.g. a list for a number)
+        raise ValueError(f"argument --set / [config]: {e}") from None
+    return run, cfg, grid(*[axis(name, values) for name, values in spec["grid"].items()])
 
 
 # ---------------------------------------------------------------------------------------- commands
 def cmd_sweep(args) -> int:
+    import datetime
+
     from ecjax.sweeps import save, sweep
-    from ecjax.sweeps.store import check_name
+    from ecjax.sweeps.store import check_writable
 
     _distributed(args)  # before anything touches JAX
     spec = resolve(args)
-    check_name(args.name)
-    devices = None if args.devices is None else ("all" if args.devices == "all" else int(args.devices))
-    run, cfg, g = build(spec)
-    res = sweep(run, cfg, g, seeds=spec["seeds"], name=args.name, devices=devices, memory_budget=args.budget,
-                chunk_size=args.chunk_size, split_axes=spec["split_axes"], progress=not args.quiet,
-                resume=(Path(args.out) / args.name / "resume") if args.resume else None)
-    widths = [c["chunk_width"] for c in res.timing["calls"]]
-    spec = {**spec, "devices": devices, "chunk_widths": widths}
+    name = args.name or f"{spec['experiment']}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     import jax
 
-    if jax.process_index() == 0:  # every process holds the whole result; one writes it
-        out = save(res, args.name, config=cfg, root=args.out, extra={"cli": {**spec, "processes": jax.process_count()}})
+    writer = jax.process_index() == 0
+    if writer:  # a finished sweep is never lost to a folder that could not be written
+        check_writable(args.out, name, overwrite=args.overwrite or args.resume)
+    devices = None if args.devices is None else ("all" if args.devices == "all" else int(args.devices))
+    run, cfg, g = build(spec)
+    res = sweep(run, cfg, g, seeds=spec["seeds"], name=name, devices=devices, memory_budget=args.budget,
+                chunk_size=args.chunk_size, split_axes=spec["split_axes"], progress=not args.quiet,
+                resume=(Path(args.out) / f".{name}.resume") if args.resume else None, restart=args.restart)
+    widths = [c["chunk_width"] for c in res.timing["calls"]]
+    spec = {**spec, "devices": devices, "chunk_widths": widths}
+    if writer:  # every process holds the whole result; one writes it
+        out = save(res, name, config=cfg, root=args.out, overwrite=args.overwrite or args.resume,
+                   extra={"cli": {**spec, "processes": jax.process_count()}})
         print(f"{len(res)} agents in {res.timing['wall_s']:.1f}s -> {out}/")
     return 0
 
@@ -188,12 +231,28 @@ def _distributed(args) -> None:
 
 
 def _load(path: str):
+    """A verified results folder (:func:`ecjax.sweeps.load`) whose metadata and table the commands can read."""
     from ecjax.sweeps import load
 
     p = Path(path)
-    if not (p / "table.parquet").is_file() or not (p / "metadata.json").is_file():
-        raise ValueError(f"argument RESULTS_DIR: {p} holds no sweep results (table.parquet, metadata.json)")
-    return load(p)
+    if not p.is_dir():
+        raise ValueError(f"argument RESULTS_DIR: {p} is not a folder")
+    table, meta = load(p)
+    missing = [k for k in ("name", "rows", "grid") if k not in meta]
+    if missing or not isinstance(meta.get("grid"), dict) or "blocks" not in meta["grid"]:
+        raise ValueError(f"argument RESULTS_DIR: {p}/metadata.json lacks {missing or ['grid.blocks']}; it was not "
+                         "written by ecjax.sweeps.save")
+    if len(table) == 0:
+        raise ValueError(f"argument RESULTS_DIR: {p}/table.parquet has no rows")
+    absent = [n for b in meta["grid"]["blocks"] for n in b if n not in table.columns]
+    if absent:
+        raise ValueError(f"argument RESULTS_DIR: {p}/table.parquet lacks the grid's axis columns {absent}")
+    return table, meta
+
+
+def _label_columns(by: list[str]) -> list[str]:
+    """Columns that say which agent a row is (axes, their exact values, the seed), not what it measured."""
+    return by + [f"{b}.value" for b in by] + ["seed"]
 
 
 def _axis_columns(table, meta) -> list[str]:
@@ -205,9 +264,10 @@ def cmd_show(args) -> int:
 
     table, meta = _load(args.results)
     by = _axis_columns(table, meta)
-    scalars = [c for c in table.columns if c not in by + ["seed"] and np.asarray(table[c].iloc[0]).ndim == 0
+    labels = _label_columns(by)
+    scalars = [c for c in table.columns if c not in labels and np.asarray(table[c].iloc[0]).ndim == 0
                and np.issubdtype(np.asarray(table[c].iloc[0]).dtype, np.number)]
-    curves = [c for c in table.columns if c not in by + ["seed"] + scalars]
+    curves = [c for c in table.columns if c not in labels + scalars]
     finals = {c: table[c].map(lambda v: float(np.asarray(v.tolist() if hasattr(v, "tolist") else v, float)
                                                .reshape(len(v), -1)[-1, 0]) if len(v) else np.nan)
               for c in curves if np.asarray(table[c].iloc[0]).ndim >= 1}
@@ -238,7 +298,7 @@ def cmd_plot(args) -> int:
 
     table, meta = _load(args.results)
     by = _axis_columns(table, meta)
-    curves = [c for c in table.columns if c not in by + ["seed"] and np.asarray(table[c].iloc[0]).ndim == 1]
+    curves = [c for c in table.columns if c not in _label_columns(by) and np.asarray(table[c].iloc[0]).ndim == 1]
     metrics = args.metrics or curves
     bad = [m for m in metrics if m not in curves]
     if bad:
@@ -335,14 +395,17 @@ def main(argv=None) -> int:
     s.add_argument("--devices", default=None, help="'all' or a count of local devices")
     s.add_argument("--budget", default=None, help="memory budget per call, e.g. 8GiB (default: half the free memory)")
     s.add_argument("--chunk-size", type=int, default=None)
-    s.add_argument("--resume", action="store_true", help="keep finished chunks in NAME/resume/ and pick a killed run up")
+    s.add_argument("--resume", action="store_true",
+                   help="keep finished chunks in OUT/.NAME.resume/ and pick a killed run up (replaces OUT/NAME)")
+    s.add_argument("--restart", action="store_true", help="with --resume: discard chunks of a different sweep")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing OUT/NAME (as a whole)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--distributed", action="store_true",
                    help="run over several processes: jax.distributed finds its cluster (SLURM, TPU pods, ...)")
     s.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="process 0's address (jax.distributed)")
     s.add_argument("--num-processes", type=int, default=None)
     s.add_argument("--process-id", type=int, default=None)
-    s.add_argument("--name", default="sweep")
+    s.add_argument("--name", default=None, help="results folder name (default: EXPERIMENT-YYYYmmdd-HHMMSS)")
     s.add_argument("--out", default="results")
     s.set_defaults(fn=cmd_sweep)
     for name, fn, helptext in (("show", cmd_show, "summary table: mean and 90%% CI per grid point"),
@@ -361,6 +424,10 @@ def main(argv=None) -> int:
         return args.fn(args)
     except ValueError as e:
         print(f"ecjax {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the filesystem refused (disk full, permissions): say what and where
+        where = f" ({e.filename})" if e.filename else ""
+        print(f"ecjax {args.command}: error: {e.strerror or e}{where}", file=sys.stderr)
         return 2
 
 

@@ -29,6 +29,8 @@ PI = dp.uniform_policy(3, 2)
 V = jnp.zeros(3)
 CLIFF, LAYOUT = cliff.t_cliff_walking()
 QCFG = ql.qlearning_config(CLIFF, num_steps=1000, eval_every=500, max_episodes=2)
+PI_CLIFF = np.asarray(QCFG.pi0)
+DCFG = ddqn.ddqn_config("CartPole-v1", num_steps=400, eval_every=200, learning_starts=100, buffer_size=400)
 toy = lambda c, k: jax.random.uniform(k)
 
 CASES = [
@@ -117,7 +119,21 @@ CASES = [
  ("grid duplicate", lambda: grid(axis("alpha", [0.1]), alpha=[0.2]), "alpha"),
  ("sweep run not callable", lambda: sweep("train", QCFG, None, seeds=2), "run"),
  ("sweep unknown axis", lambda: sweep(ql.train, QCFG, grid(gama=[0.9]), seeds=2), "gama"),
- ("sweep axis shape", lambda: sweep(ql.train, QCFG, grid(alpha=[0.1]), seeds=2), "alpha"),
+ ("sweep axis shape", lambda: sweep(ql.train, QCFG, grid(alpha=np.zeros((2, CLIFF.num_states + 1))), seeds=2), "alpha"),
+ # nested axes pass the builder's checks (these ran before): P rows summing to 2, NaN rewards, γ > 1
+ ("sweep mdp.P rows", lambda: sweep(ql.train, QCFG, grid(**{"mdp.P": [2 * np.asarray(CLIFF.P)]}), seeds=2), "mdp.P"),
+ ("sweep mdp.r nan", lambda: sweep(ql.train, QCFG, grid(**{"mdp.r": [np.full(CLIFF.r.shape, np.nan)]}), seeds=2), "mdp.r"),
+ ("sweep mdp.gamma", lambda: sweep(ql.train, QCFG, grid(**{"mdp.gamma": [0.5, 1.5]}), seeds=2), "mdp.gamma"),
+ ("sweep pi0", lambda: sweep(ql.train, QCFG, grid(pi0=[np.full(PI_CLIFF.shape, 0.5)]), seeds=2), "pi0"),
+ # an integer leaf takes integers (1.5 and 0.99 ran as 1 and 0 before) or the criterion's names
+ ("sweep criterion float", lambda: sweep(ql.train, QCFG, grid(criterion=[1.5, 0.99]), seeds=2), "criterion"),
+ ("sweep criterion name", lambda: sweep(ql.train, QCFG, grid(criterion=["greedy"]), seeds=2), "criterion"),
+ ("sweep int leaf float", lambda: sweep(ddqn.train, DCFG, grid(target_period=[10.5]), seeds=2), "target_period"),
+ ("sweep static int float", lambda: sweep(ql.train, QCFG, grid(max_episodes=[2.5]), seeds=2), "max_episodes"),
+ ("sweep derived env param", lambda: sweep(ddqn.train, DCFG, grid(**{"env_params.masscart": [2.0]}), seeds=2), "env_params.total_mass"),
+ ("sweep seeds huge", lambda: sweep(ql.train, QCFG, None, seeds=10**9, memory_budget="1GB"), "memory_budget"),
+ ("sweep memory_budget inf", lambda: sweep(toy, None, None, seeds=2, memory_budget=float("inf")), "memory_budget"),
+ ("sweep memory_budget 1e400GB", lambda: sweep(toy, None, None, seeds=2, memory_budget="1e400GB"), "memory_budget"),
  ("sweep value range", lambda: sweep(ql.train, QCFG, grid(lr=[0.1, -1.0]), seeds=2), "lr"),
  ("sweep seeds 0", lambda: sweep(toy, None, None, seeds=0), "seeds"),
  ("sweep seeds float", lambda: sweep(toy, None, None, seeds=2.5), "seeds"),

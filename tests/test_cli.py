@@ -7,6 +7,7 @@ import pytest
 
 from ecjax import cli
 from ecjax.sweeps import load
+from ecjax.sweeps.store import write_manifest
 
 TOML = """
 experiment = "cliff-qlearning"
@@ -36,7 +37,8 @@ def test_sweep_from_toml_and_flags_writes_a_table_with_its_spec(swept):
     table, meta = load(swept / "s")
     assert len(table) == 2 * 3 * 3  # alpha × criterion × seeds
     assert meta["cli"]["grid"]["alpha"] == [0.0, 0.3] and meta["cli"]["grid"]["criterion"] == [0, 1, 2]
-    assert sorted(set(table["alpha"])) == ["0", "0.3"]  # a scalar α broadcast to the α(s) map, labelled
+    assert sorted(set(table["alpha"])) == ["0.0", "0.3"]  # a scalar α broadcast to the α(s) map, labelled exactly
+    assert sorted(set(table["alpha.value"])) == [0.0, 0.3]
 
 
 def test_rerun_reproduces_rows_alone_and_reports_a_tampered_one(swept, capsys):
@@ -54,6 +56,9 @@ def test_rerun_reproduces_rows_alone_and_reports_a_tampered_one(swept, capsys):
     meta = json.loads((swept / "s" / "metadata.json").read_text())
     meta["versions"] = {**meta["versions"], "jax": "0.0.0"}
     (bad / "metadata.json").write_text(json.dumps(meta))
+    assert cli.main(["rerun", str(bad), "--row", "5"]) == 2  # an edited folder, no manifest: refused
+    assert "manifest" in capsys.readouterr().err
+    write_manifest(bad)  # vouched for: now the rerun itself must notice the tampered value
     assert cli.main(["rerun", str(bad), "--row", "5"]) == 1
     out = capsys.readouterr().out
     assert "does NOT match" in out and "episodes" in out and "package versions differ" in out
@@ -79,9 +84,113 @@ def test_show_and_plot(swept, capsys):
     (["sweep", "cliff-qlearning", "--config", "/no/such.toml"], "--config"),
     (["sweep", "ddpg"], "env"),
     (["show", "/no/such/dir"], "RESULTS_DIR"),
+    # every grid value passes the builder's checks (it ran and returned q = inf before)
+    (["sweep", "cliff-qlearning", "--grid", "mdp.gamma=0.5,1.5"], "mdp.gamma"),
+    # floats on an integer leaf are refused, not truncated (they ran as 1 and 0 before)
+    (["sweep", "cliff-qlearning", "--grid", "criterion=1.5,0.99"], "criterion"),
+    (["sweep", "cliff-qlearning", "--grid", "criterion=expected,greedy"], "criterion"),
+    (["sweep", "cliff-qlearning", "--grid", "num_steps=1000.5"], "num_steps"),
+    # unknown keys list the valid ones (a dataclass TypeError before)
+    (["sweep", "cliff-qlearning", "--set", "bogus=1"], "valid keys: alpha"),
+    (["sweep", "cliff-qlearning", "--set", "lr=[1,2]"], "lr"),
+    (["sweep", "cliff-qlearning", "--budget", "inf"], "memory_budget"),
+    (["sweep", "cliff-qlearning", "--budget", "1e400GB"], "memory_budget"),
+    (["sweep", "cliff-qlearning", "--budget", "nan"], "memory_budget"),
+    # no allocation until the kernel kills us: the host tables are counted first
+    (["sweep", "cliff-qlearning", "--seeds", "1000000000", "--budget", "1GB"], "memory_budget"),
+    (["sweep", "cliff-qlearning", "--name", "x" * 300], "name"),
 ])
 def test_bad_input_is_refused_with_a_clear_error_and_nothing_written(argv, match, tmp_path, capsys):
     rc = cli.main(argv + (["--out", str(tmp_path), "--quiet"] if argv[0] == "sweep" else []))
     assert rc == 2
-    assert match in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert match in err and err.count("\n") == 1, err  # one line, no traceback
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("text, match", [
+    (b"config = [1, 2, 3]", "'config' must be a table"),
+    (b"grid = 3", "'grid' must be a table"),
+    (b"seeds = 'many'", "'seeds' must be a positive integer"),
+    (b"experiment = 'cliff-qlearning'\n[config]\nlr = '\xff\xfe'", "UTF-8"),
+    (b"experiment = 'cliff-qlearning'\nsplit_axes = [1]", "split_axes"),
+])
+def test_a_bad_config_file_is_named_in_one_line(text, match, tmp_path, capsys):
+    f = tmp_path / "bad.toml"
+    f.write_bytes(text)
+    assert cli.main(["sweep", "cliff-qlearning", "--config", str(f), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert match in err and str(f) in err and err.count("\n") == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_unwritable_output_is_refused_before_the_sweep_runs(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert cli.main(["sweep", "cliff-qlearning", "--out", str(blocker / "sub"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "(--out)" in err and "cannot be written" in err and err.count("\n") == 1, err
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    argv = ["sweep", "cliff-qlearning", "--set", "num_steps=1000", "--set", "eval_every=500", "--set",
+            "max_episodes=2", "--grid", "criterion=expected,surrogate", "--grid", "alpha=0.1234561,0.1234564",
+            "--seeds", "2", "--out", str(out), "--quiet"]
+    return out, argv
+
+
+def test_names_exact_labels_and_no_silent_overwrite(tiny, capsys):
+    out, argv = tiny
+    assert cli.main(argv + ["--name", "run"]) == 0
+    table, meta = load(out / "run")
+    assert list(table["criterion"].unique()) == ["expected", "surrogate"]  # names on the command line
+    assert list(table["criterion.value"].unique()) == [1, 2]
+    assert sorted(table["alpha"].unique()) == ["0.1234561", "0.1234564"]  # %g made these one group
+    assert cli.main(["show", str(out / "run")]) == 0
+    assert capsys.readouterr().out.count("0.123456") >= 4  # 2 criteria x 2 alphas, apart
+    # the same name again is refused before any work, unless --overwrite (which replaces the folder whole)
+    (out / "run" / "plot.png").write_bytes(b"old figure")
+    assert cli.main(argv + ["--name", "run"]) == 2
+    assert "overwrite" in capsys.readouterr().err
+    assert cli.main(argv + ["--name", "run", "--overwrite"]) == 0
+    assert not (out / "run" / "plot.png").exists()
+    # the default name does not collide: experiment and time
+    assert cli.main(argv) == 0
+    made = [p.name for p in out.iterdir() if p.name.startswith("cliff-qlearning-")]
+    assert len(made) == 1
+
+
+def test_a_write_error_is_one_line(tiny, monkeypatch, capsys):
+    out, argv = tiny
+    import ecjax.sweeps
+
+    def full(*a, **k):
+        raise OSError(28, "No space left on device", str(out / "full"))
+
+    monkeypatch.setattr(ecjax.sweeps, "save", full)
+    assert cli.main(argv + ["--name", "full"]) == 2
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and err.count("\n") == 1
+
+
+def test_show_refuses_a_folder_that_is_not_a_sweep(swept, tmp_path, capsys):
+    import pandas as pd
+
+    for name in ("nogrid", "norows"):
+        d = tmp_path / name
+        d.mkdir()
+        meta = json.loads((swept / "s" / "metadata.json").read_text())
+        table = pd.read_parquet(swept / "s" / "table.parquet")
+        if name == "nogrid":
+            del meta["grid"]
+        else:
+            table = table.iloc[:0]
+        table.to_parquet(d / "table.parquet", index=False)
+        (d / "metadata.json").write_text(json.dumps(meta))
+        write_manifest(d)
+        for cmd in ("show", "plot", "rerun"):
+            assert cli.main([cmd, str(d)] + (["--row", "0"] if cmd == "rerun" else [])) == 2
+            err = capsys.readouterr().err
+            assert "RESULTS_DIR" in err and err.count("\n") == 1, err

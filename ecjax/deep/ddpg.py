@@ -100,6 +100,8 @@ class DDPGConfig:
 
     def check(self) -> None:
         """Refuses bad values before anything is compiled (see :mod:`ecjax._checks`)."""
+        _checks.check_scalars(self, ("sigma", "criterion", "actor_lr", "critic_lr", "critic_l2", "tau", "gamma",
+                                     "ou_theta", "ou_dt"))
         if self.env is None:
             raise ValueError("argument 'env' is missing; build the config with ddpg_config(env_name, ...)")
         _checks.check_range("sigma", self.sigma, 0.0, np.inf)

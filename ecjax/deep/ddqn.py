@@ -98,6 +98,8 @@ class DDQNConfig:
 
     def check(self) -> None:
         """Refuses bad values before anything is compiled (see :mod:`ecjax._checks`)."""
+        _checks.check_scalars(self, ("alpha", "criterion", "lr", "gamma", "target_period", "max_grad_norm",
+                                     "eps_start", "eps_anneal_steps", "eval_eps"))
         if self.env is None:
             raise ValueError("argument 'env' is missing; build the config with ddqn_config(env_name, ...)")
         gym.check_params(self.env_name, self.env_params)

@@ -7,7 +7,9 @@ changed on the way in:
 * a field declared with ``metadata={"encode": f}`` (the criterion: :func:`ecjax.criterion.field`)
   takes whatever ``f`` accepts (``"expected"`` or ``1``); names become the axis' labels;
 * an integer leaf takes integers only (``1.5`` is refused, not truncated to 1), a bool leaf 0/1;
-* a static int field takes integral numbers (``1000.0`` from a ``start:stop:count`` axis is 1000).
+* a static int field takes integral numbers (``1000.0`` from a ``start:stop:count`` axis is 1000);
+* scalars on an array field become constant arrays (α = 0.3 on an α(s) map), labelled by the
+  scalar's exact repr (:func:`label`).
 
 :func:`validate` then runs the config's own ``check()`` (the builder's checks) on the values: on
 every grid point of small grids, otherwise on every value of every block (zipped axes jointly) and
@@ -26,7 +28,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ecjax.sweeps.grid import Axis, Grid, axis
+from ecjax.sweeps.grid import Axis, Grid
 
 #: Grids up to this many points are checked point by point; larger ones block by block.
 FULL_CHECK_POINTS = 4096
@@ -103,6 +105,10 @@ def _prepare_axis(config: Any, a: Axis) -> Axis:
             vals = vals.astype(np.int64)
         return Axis(a.name, vals, labels)
     want = np.shape(current)
+    if want and vals.ndim == 1 and vals.dtype.kind in "fiub":
+        # Scalars on an array field (α on an α(s) map): constant arrays, labelled by the exact scalar.
+        labels = labels if labels is not None else tuple(label(v) for v in vals)
+        vals = np.broadcast_to(vals.reshape(-1, *([1] * len(want))), (len(vals), *want)).copy()
     if vals.shape[1:] != want:
         raise ValueError(f"grid axis '{a.name}' has values of shape {vals.shape[1:]} but config field '{a.name}' "
                          f"has shape {want}")
@@ -201,14 +207,3 @@ def label(value: Any) -> str:
     if a.dtype.kind == "f":
         return repr(float(a))
     return str(a.item())
-
-
-def broadcast_axis(config: Any, name: str, values: Any) -> Axis:
-    """An axis over ``name``; scalar numbers on an array field (α(s)) become constant maps labelled by
-    the scalar (exactly, see :func:`label`)."""
-    field_shape = np.shape(get(config, name))
-    vals = np.asarray(values)
-    if field_shape and vals.ndim == 1 and vals.dtype.kind in "fiub" and not is_static(config, name):
-        return axis(name, np.broadcast_to(vals[:, None], (len(vals), *field_shape)).copy(),
-                    labels=[label(v) for v in vals])
-    return axis(name, vals)

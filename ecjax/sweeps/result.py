@@ -59,10 +59,34 @@ class SweepResult:
             return self.axes[name]
         return idx_rows
 
-    def to_frame(self) -> pd.DataFrame:
-        """A pandas table: axis columns, ``seed``, scalar metrics, curves as per-row arrays."""
-        cols: dict[str, Any] = {n: self.axis_column(n) for n in self.grid.names}
+    def value_column(self, name: str) -> np.ndarray | None:
+        """``[N]`` the exact number behind a labelled axis' label (a scalar, or a constant map), else None."""
+        ax = next(a for a in self.grid.axes if a.name == name)
+        if ax.labels is None or ax.values.dtype.kind not in "fiub":
+            return None
+        flat = ax.values.reshape(len(ax), -1)
+        if flat.shape[1] == 0 or not (flat == flat[:, :1]).all():
+            return None
+        return flat[:, 0][self.axis_index[name]]
+
+    def id_columns(self) -> dict[str, np.ndarray]:
+        """The columns that say which agent a row is: each axis (and ``<axis>.value``), then ``seed``."""
+        cols: dict[str, np.ndarray] = {}
+        for n in self.grid.names:
+            cols[n] = self.axis_column(n)
+            value = self.value_column(n)
+            if value is not None:
+                cols[f"{n}.value"] = value
         cols["seed"] = self.seeds
+        return cols
+
+    def to_frame(self) -> pd.DataFrame:
+        """A pandas table: axis columns, ``seed``, scalar metrics, curves as per-row arrays.
+
+        A labelled axis whose values are numbers (α = 0.3 as a constant α(s) map, a criterion by
+        name) also gets ``<axis>.value``, the exact number beside its label.
+        """
+        cols: dict[str, Any] = self.id_columns()
         for k, v in self.metrics.items():
             cols[k] = v if k in self.scalar_metrics else list(v)
         return pd.DataFrame(cols)

@@ -123,6 +123,7 @@ class QLearningConfig:
 
     def check(self) -> None:
         """Refuses bad values before any work (see :mod:`ecjax._checks`)."""
+        _checks.check_scalars(self, ("criterion", "lr", "lr_power", "q_init"))
         check_mdp_values(self.mdp)
         S = self.mdp.num_states
         if np.shape(self.alpha) != (S,):
