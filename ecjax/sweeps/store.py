@@ -129,10 +129,23 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it (os.umask would, for a moment, for every thread)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    return 0o022
+
+
 def _atomic_write(path: Path, write) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(fd, 0o666 & ~_umask())  # the mode a plain open() gives, not mkstemp's owner-only one
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
@@ -158,8 +171,8 @@ def _dense(x: np.ndarray) -> pa.Array:
     """``[M, d1, ..., dk]`` as M nested lists, built on the array's own buffer (no Python objects)."""
     x = np.ascontiguousarray(x)
     arr = pa.array(x.reshape(-1))
-    for d in reversed(x.shape[1:]):
-        arr = _lists(np.arange(0, len(arr) + 1, d, dtype=np.int64) if d else np.zeros(len(arr) + 1, np.int64), arr)
+    for i in range(x.ndim - 1, 0, -1):  # innermost first; counted from the shape, so empty axes keep their rows
+        arr = _lists(np.arange(int(np.prod(x.shape[:i])) + 1, dtype=np.int64) * x.shape[i], arr)
     return arr
 
 
@@ -190,12 +203,11 @@ def _table(result: SweepResult) -> pa.Table:
     bytes (Python lists of floats would cost several times that for a big sweep).  ``pd.read_parquet``
     gives each curve cell back as an array (nested ones as object arrays of arrays), as before.
     """
-    cols: dict[str, Any] = {n: result.axis_column(n) for n in result.grid.names}
-    cols["seed"] = result.seeds
+    cols: dict[str, Any] = result.id_columns()
+    names = [*cols, *result.metrics]
     curves = set(result.curve_metrics)
     cols.update({k: v for k, v in result.metrics.items() if k not in curves})
     table = pa.Table.from_pandas(pd.DataFrame(cols), preserve_index=False)
-    names = [*result.grid.names, "seed", *result.metrics]
     for k in result.curve_metrics:
         v = result.metrics[k]
         col = _ragged([np.asarray(r) for r in v]) if v.dtype == object else _dense(v)
@@ -280,6 +292,12 @@ def _listed_files(folder: Path) -> list[str]:
     return sorted(out)
 
 
+def _self_digest(manifest: Mapping[str, Any]) -> str:
+    """SHA-256 of the manifest's content, so that an edited manifest is caught, not only edited files."""
+    body = {k: manifest.get(k) for k in ("format", "version", "files")}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
 def write_manifest(folder: str | os.PathLike) -> dict[str, Any]:
     """Writes ``folder/manifest.json``: every file in the folder with its size and SHA-256.
 
@@ -295,6 +313,7 @@ def write_manifest(folder: str | os.PathLike) -> dict[str, Any]:
         size, sha = _file_digest(folder / rel)
         files[rel] = {"bytes": size, "sha256": sha}
     manifest = {"format": FORMAT, "version": VERSION, "files": files}
+    manifest["manifest_sha256"] = _self_digest(manifest)
     _atomic_write(folder / MANIFEST, lambda f: f.write(json.dumps(manifest, indent=1).encode()))
     return manifest
 
@@ -329,6 +348,9 @@ def _read_manifest(path: Path) -> dict[str, Any]:
     if not ok:
         raise ValueError(f"{path}: {MANIFEST} is not an ecjax results manifest (format {FORMAT!r}, a size and "
                          "sha256 per file); the folder is damaged or was edited")
+    if manifest.get("manifest_sha256") != _self_digest(manifest):
+        raise ValueError(f"{path}: {MANIFEST} does not match its own checksum (manifest_sha256); the folder is "
+                         "damaged or was edited")
     if manifest["version"] > VERSION:
         raise ValueError(f"{path}: {MANIFEST} has format version {manifest['version']}; this ecjax reads up to "
                          f"{VERSION} (a newer ecjax wrote it)")
@@ -409,6 +431,7 @@ def _publish(out: Path, fill, overwrite: bool) -> None:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=root))
     old = None
     try:
+        os.chmod(tmp, 0o777 & ~_umask())  # the mode a plain mkdir gives, not mkdtemp's owner-only one
         try:
             fill(tmp)
             write_manifest(tmp)
