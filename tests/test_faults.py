@@ -305,6 +305,17 @@ def test_a_missing_truncated_or_rewritten_file_is_refused(damage, match, saved, 
         load(folder)
 
 
+def test_a_folder_written_by_other_means_is_refused_until_vouched_for(saved, tmp_path):
+    folder = tmp_path / "by-hand"
+    folder.mkdir()
+    for name in ("table.parquet", "metadata.json"):
+        shutil.copyfile(saved / name, folder / name)
+    with pytest.raises(ValueError, match=r"argument 'path'.*has no manifest\.json"):
+        load(folder)
+    assert set(write_manifest(folder)["files"]) == {"table.parquet", "metadata.json"}
+    assert same_table(load(folder)[0], load(saved)[0])
+
+
 def test_committed_results_folders_verify():
     folders = sorted({p.parent for p in (ROOT / "results").rglob("table.parquet")})
     assert folders

@@ -323,7 +323,7 @@ def _leftover_hint(path: Path) -> str:
     if not olds:
         return ""
     return (f"; a save to it was interrupted and {olds[0].name} beside it may hold the previous result "
-            "(check it with verify(), then rename it back)")
+            f"(rename it back to {path.name}: load() then checks it whole)")
 
 
 def _read_manifest(path: Path) -> dict[str, Any]:
