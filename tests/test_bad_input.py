@@ -190,6 +190,7 @@ SCRIPTS = [
     ("bench_ddpg", ["--backend", "physx"], "--backend"),
     ("bench_scaling", ["--families", "nope"], "--families"),
     ("bench_scaling", ["--tabular-agents", "0"], "--tabular-agents"),
+    ("bench_memory", ["--agents", "1"], "--agents"),
 ]
 
 

@@ -23,6 +23,7 @@ import pytest
 from families import FAMILIES, run, setup
 from ecjax import cli
 from ecjax.sweeps import load, progress, sweep
+from ecjax.sweeps.store import write_manifest
 from ecjax.sweeps.progress import Progress
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -206,6 +207,7 @@ def test_a_stored_row_reruns_alone_from_its_metadata_and_a_changed_one_is_report
     capsys.readouterr()
     meta["device"] = {**meta["device"], "devices": ["TPU_0(not here)"]}  # as if it had run elsewhere
     (tmp_path / fam / "metadata.json").write_text(json.dumps(meta))
+    write_manifest(tmp_path / fam)  # an edited folder is refused unless vouched for
     assert cli.main(["rerun", str(tmp_path / fam), "--row", "9"]) == 0  # the same numbers; the device is noted
     out = capsys.readouterr().out
     assert "identical" in out and "device differ" in out

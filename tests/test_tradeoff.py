@@ -13,7 +13,7 @@ from ecjax.dp.mdp import uniform_policy
 from ecjax.dp.tradeoff import TradeoffConfig, measure_tradeoff
 from ecjax.envs import paper_examples as ex
 from ecjax.envs.cliff import t_cliff_walking
-from ecjax.sweeps import grid, sweep
+from ecjax.sweeps import grid, sweep, verify
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 import cliff_tradeoff  # noqa: E402
@@ -92,7 +92,8 @@ def test_main_job_refuses_bad_input_and_writes_nothing(tmp_path, capsys, argv, w
 def test_main_job_writes_table_metadata_and_figure(tmp_path):
     out = cliff_tradeoff.main(["--alphas", "3", "--deltas", "0", "0.01", "--seeds", "1", "--num-random", "4",
                                "--out", str(tmp_path)])
-    assert {p.name for p in out.iterdir()} == {"table.parquet", "metadata.json", "figure.png"}
+    assert {p.name for p in out.iterdir()} == {"table.parquet", "metadata.json", "figure.png", "manifest.json"}
+    verify(out)  # the folder is whole: every file matches its manifest
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["rows"] == 6 and all(meta["summary"]["checks"].values())
     assert meta["config"]["num_random"] == 4 and meta["layout"]["corridor"] == [4, 8]

@@ -123,6 +123,10 @@ class ChunkStore:
     def _file(self, group: int, start: int, width: int) -> Path:
         return self.chunks / f"g{group:04d}-s{start:08d}-w{width}.npz"
 
+    def exists(self, group: int, start: int, width: int) -> bool:
+        """Whether a file stands under the chunk's name (cheap; :meth:`load` verifies it)."""
+        return self._file(group, start, width).exists()
+
     def load(self, group: int, start: int, width: int) -> dict[str, np.ndarray] | None:
         """The chunk's arrays, or None if it is not on disk or fails its checks (then it is run again)."""
         f = self._file(group, start, width)

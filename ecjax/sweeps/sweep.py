@@ -366,7 +366,7 @@ class _Runner:
         n = group.rows.size
         width, bs, fixed = self._width(gi, group)
         compiled = xla_bytes = None
-        if self.store is None or any(self.store.load(gi, s0, width) is None for s0 in range(0, n, width)):
+        if self.store is None or not all(self.store.exists(gi, s0, width) for s0 in range(0, n, width)):
             compiled, xla_bytes = self._compile(group, width, bs)
             for _ in range(0 if fixed else 3):
                 if xla_bytes is None or xla_bytes <= self.device_budget:
@@ -388,6 +388,8 @@ class _Runner:
             flat = self.store.load(gi, start, width) if self.store is not None else None
             loaded = flat is not None
             if not loaded:
+                if compiled is None:  # a stored chunk failed its checks: rerun it, at the stored width
+                    compiled, xla_bytes = self._compile(group, width, bs)
                 if self.bar is not None:
                     self.bar.start_chunk(chunk.size, width, per_callback)
                 tr = time.perf_counter()
