@@ -232,7 +232,7 @@ def _distributed(args) -> None:
 
 def _load(path: str):
     """A verified results folder (:func:`ecjax.sweeps.load`) whose metadata and table the commands can read."""
-    from ecjax.sweeps import load
+    from ecjax.sweeps import load_table as load
 
     p = Path(path)
     if not p.is_dir():
@@ -415,6 +415,7 @@ def main(argv=None) -> int:
         if name == "plot":
             c.add_argument("--metrics", nargs="+", default=None)
         c.set_defaults(fn=fn)
+    # report commands: each module below adds its own subcommand (add_parser(sub)).
     r = sub.add_parser("rerun", help="re-run one row alone from its metadata and check it matches")
     r.add_argument("results", metavar="RESULTS_DIR")
     r.add_argument("--row", type=int, required=True)

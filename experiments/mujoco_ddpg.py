@@ -148,9 +148,9 @@ def run_env(a, env: str) -> dict:
 
 def load_env(root: Path, env: str, final_points: int) -> dict:
     """The summary of an env run earlier (its saved table and metadata), for the combined figure and table."""
-    from ecjax.sweeps import load
+    from ecjax.sweeps import load_table
 
-    table, meta = load(root / env)
+    table, meta = load_table(root / env)
     sigmas = sorted({float(np.float32(v)) for v in table["sigma"]})
     sigmas = [round(v, 6) for v in sigmas]
     final, bands = summarize(table, sigmas, meta.get("final_points", final_points))

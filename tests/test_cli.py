@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ecjax import cli
-from ecjax.sweeps import load
+from ecjax.sweeps import load, load_table
 from ecjax.sweeps.store import write_manifest
 
 TOML = """
@@ -34,7 +34,7 @@ def swept(tmp_path_factory):
 
 
 def test_sweep_from_toml_and_flags_writes_a_table_with_its_spec(swept):
-    table, meta = load(swept / "s")
+    table, meta = load_table(swept / "s")
     assert len(table) == 2 * 3 * 3  # alpha × criterion × seeds
     assert meta["cli"]["grid"]["alpha"] == [0.0, 0.3] and meta["cli"]["grid"]["criterion"] == [0, 1, 2]
     assert sorted(set(table["alpha"])) == ["0.0", "0.3"]  # a scalar α broadcast to the α(s) map, labelled exactly
@@ -144,7 +144,7 @@ def tiny(tmp_path_factory):
 def test_names_exact_labels_and_no_silent_overwrite(tiny, capsys):
     out, argv = tiny
     assert cli.main(argv + ["--name", "run"]) == 0
-    table, meta = load(out / "run")
+    table, meta = load_table(out / "run")
     assert list(table["criterion"].unique()) == ["expected", "surrogate"]  # names on the command line
     assert list(table["criterion.value"].unique()) == [1, 2]
     assert sorted(table["alpha"].unique()) == ["0.1234561", "0.1234564"]  # %g made these one group

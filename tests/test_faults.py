@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ecjax.sweeps import DamagedChunkWarning, check_writable, load, save, sweep, verify, write_manifest
+from ecjax.sweeps import DamagedChunkWarning, check_writable, load_table, save, sweep, verify, write_manifest
 from ecjax.sweeps import store as store_mod
 
 matplotlib.use("Agg")
@@ -66,29 +66,29 @@ def old_new():
 # ------------------------------------------------------------------------------ saves and overwrites
 def test_an_existing_folder_is_refused_before_anything_is_written(tmp_path, old_new):
     old, new = old_new
-    want = load(save(old, "x", root=tmp_path))[0]
+    want = load_table(save(old, "x", root=tmp_path))[0]
     before = sorted(p.name for p in tmp_path.iterdir())
     for call in (lambda: save(new, "x", root=tmp_path), lambda: check_writable(tmp_path, "x")):
         with pytest.raises(ValueError, match=r"argument 'name'.*x already exists.*overwrite=True"):
             call()
     assert sorted(p.name for p in tmp_path.iterdir()) == before
-    assert same_table(load(tmp_path / "x")[0], want)
+    assert same_table(load_table(tmp_path / "x")[0], want)
 
 
 def test_an_overwrite_replaces_the_folder_whole_and_later_files_are_ignored(tmp_path, old_new):
     old, new = old_new
     out = save(old, "x", root=tmp_path)
     (out / "plot.png").write_bytes(b"drawn later, not part of the result")
-    load(out)  # a file the manifest does not list is ignored
+    load_table(out)  # a file the manifest does not list is ignored
     save(new, "x", root=tmp_path, overwrite=True)
     assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "metadata.json", "table.parquet"]
-    assert load(out)[1]["seeds"] == [5, 6, 7] and siblings(tmp_path) == []
+    assert load_table(out)[1]["seeds"] == [5, 6, 7] and siblings(tmp_path) == []
 
 
 def test_an_overwrite_whose_second_rename_fails_puts_the_old_result_back(tmp_path, old_new, monkeypatch):
     old, new = old_new
     out = save(old, "x", root=tmp_path)
-    want = load(out)[0]
+    want = load_table(out)[0]
     real = os.rename
     moved = []
 
@@ -105,7 +105,7 @@ def test_an_overwrite_whose_second_rename_fails_puts_the_old_result_back(tmp_pat
         save(new, "x", root=tmp_path, overwrite=True)
     monkeypatch.undo()
     assert moved  # the failure did come between the two renames
-    assert same_table(load(out)[0], want) and siblings(tmp_path) == []
+    assert same_table(load_table(out)[0], want) and siblings(tmp_path) == []
 
 
 CHILD_SAVE = """
@@ -133,13 +133,13 @@ save(res, "x", root=root, overwrite=True)
 def test_a_save_killed_at_any_of_its_renames_leaves_old_or_new_whole_never_a_mix(tmp_path, old_new, monkeypatch):
     old, new = old_new
     ref = tmp_path / "ref"
-    want_old = load(save(old, "x", root=ref))[0]
+    want_old = load_table(save(old, "x", root=ref))[0]
     # How many renames (and removals) an overwrite makes: count them in this process.
     count = [0]
     for mod, fn in ((os, "rename"), (os, "replace"), (shutil, "rmtree")):
         real = getattr(mod, fn)
         monkeypatch.setattr(mod, fn, lambda *a, _r=real, **k: (count.__setitem__(0, count[0] + 1), _r(*a, **k))[1])
-    want_new = load(save(new, "x", root=ref, overwrite=True))[0]
+    want_new = load_table(save(new, "x", root=ref, overwrite=True))[0]
     monkeypatch.undo()
     assert count[0] >= 3
     roots = [tmp_path / f"kill{n}" for n in range(1, count[0] + 1)]
@@ -154,7 +154,7 @@ def test_a_save_killed_at_any_of_its_renames_leaves_old_or_new_whole_never_a_mix
     seen = []
     for r in roots:
         try:
-            table = load(r / "x")[0]
+            table = load_table(r / "x")[0]
         except ValueError as e:  # refused: the old result must still be there whole, beside it
             assert "interrupted" in str(e), e
             olds = [r / s for s in siblings(r) if ".old-" in s]
@@ -164,7 +164,7 @@ def test_a_save_killed_at_any_of_its_renames_leaves_old_or_new_whole_never_a_mix
         seen.append("old" if same_table(table, want_old) else "new" if same_table(table, want_new) else "MIXED")
         for s in siblings(r):  # a killed save's leftovers are never read as results
             with pytest.raises(ValueError, match="leftover of an interrupted save"):
-                load(r / s)
+                load_table(r / s)
     # killed before the manifest: old; between the renames: refused; after the last one: new
     assert "MIXED" not in seen and {"old", "refused", "new"} <= set(seen), seen
 
@@ -174,7 +174,7 @@ def load_unchecked_name(folder: Path) -> pd.DataFrame:
     tmp = folder.parent / "renamed-back"
     shutil.copytree(folder, tmp)
     try:
-        return load(tmp)[0]
+        return load_table(tmp)[0]
     finally:
         shutil.rmtree(tmp)
 
@@ -196,11 +196,11 @@ def test_a_full_disk_mid_save_leaves_no_folder_and_the_old_one_intact(tmp_path, 
     assert not any(tmp_path.iterdir())  # no folder under the name, no temporary
     monkeypatch.undo()
     out = save(old, "x", root=tmp_path)
-    want = load(out)[0]
+    want = load_table(out)[0]
     monkeypatch.setattr(store_mod, "_write_new", write_new)
     with pytest.raises(OSError, match="No space left"):
         save(new, "x", root=tmp_path, overwrite=True)
-    assert same_table(load(out)[0], want) and siblings(tmp_path) == []
+    assert same_table(load_table(out)[0], want) and siblings(tmp_path) == []
 
 
 @pytest.fixture
@@ -227,12 +227,12 @@ def test_a_really_full_disk_leaves_the_old_result_intact(tmpfs):
     disk = tmpfs("512k")
     small = sweep(run, None, None, seeds=[0, 1], progress=False)
     out = save(small, "x", root=disk)
-    want = load(out)[0]
+    want = load_table(out)[0]
     big = sweep(lambda c, k: {"noise": jax.random.normal(k, (40_000,))}, None, None, seeds=[0, 1], progress=False)
     with pytest.raises(OSError, match=r"saving .*x.*No space left") as e:  # 640 kB of incompressible numbers
         save(big, "x", root=disk, overwrite=True)
     assert e.value.errno == errno.ENOSPC
-    assert same_table(load(out)[0], want) and siblings(disk) == []
+    assert same_table(load_table(out)[0], want) and siblings(disk) == []
 
 
 def test_a_read_only_root_is_refused_before_the_sweep(tmp_path, tmpfs):
@@ -286,7 +286,7 @@ def test_a_flipped_byte_anywhere_in_a_results_folder_is_refused_naming_the_file(
         shutil.copytree(saved, folder)
         flip(folder / name, at)
         with pytest.raises(ValueError, match=name.replace(".", r"\.")):
-            load(folder)
+            load_table(folder)
         shutil.rmtree(folder)
 
 
@@ -302,7 +302,7 @@ def test_a_missing_truncated_or_rewritten_file_is_refused(damage, match, saved, 
     shutil.copytree(saved, folder)
     damage(folder)
     with pytest.raises(ValueError, match=match):
-        load(folder)
+        load_table(folder)
 
 
 def test_a_folder_written_by_other_means_is_refused_until_vouched_for(saved, tmp_path):
@@ -311,9 +311,9 @@ def test_a_folder_written_by_other_means_is_refused_until_vouched_for(saved, tmp
     for name in ("table.parquet", "metadata.json"):
         shutil.copyfile(saved / name, folder / name)
     with pytest.raises(ValueError, match=r"argument 'path'.*has no manifest\.json"):
-        load(folder)
+        load_table(folder)
     assert set(write_manifest(folder)["files"]) == {"table.parquet", "metadata.json"}
-    assert same_table(load(folder)[0], load(saved)[0])
+    assert same_table(load_table(folder)[0], load_table(saved)[0])
 
 
 def test_committed_results_folders_verify():
@@ -434,8 +434,8 @@ def test_a_new_store_leaves_another_writers_fresh_temporary_alone(tmp_path):
 # -------------------------------------------------------------------------------------- concurrency
 def test_concurrent_overwrites_of_one_name_end_in_one_whole_result(tmp_path, old_new):
     old, new = old_new
-    want = {(0, 1, 2): load(save(old, "a", root=tmp_path / "ref"))[0],
-            (5, 6, 7): load(save(new, "b", root=tmp_path / "ref"))[0]}
+    want = {(0, 1, 2): load_table(save(old, "a", root=tmp_path / "ref"))[0],
+            (5, 6, 7): load_table(save(new, "b", root=tmp_path / "ref"))[0]}
     root = tmp_path / "race"
     errors = []
 
@@ -452,13 +452,13 @@ def test_concurrent_overwrites_of_one_name_end_in_one_whole_result(tmp_path, old
     seen = []
     while any(t.is_alive() for t in threads):
         try:
-            seen.append(load(root / "x")[0])  # a reader during the race: a whole result or a refusal
+            seen.append(load_table(root / "x")[0])  # a reader during the race: a whole result or a refusal
         except ValueError:
             pass
     for t in threads:
         t.join()
     assert not errors, errors
-    table, meta = load(root / "x")
+    table, meta = load_table(root / "x")
     assert same_table(table, want[tuple(meta["seeds"])])
     assert seen  # the reader did look during the race
     for t in seen:
@@ -540,7 +540,7 @@ def test_curves_built_from_buffers_read_back_as_per_row_lists_did(tmp_path):
 
     for g in (grid(alpha=[0.1, 0.2]), grid(alpha=[0.1, 0.2], horizon=[2, 4])):  # the second: ragged (object) curves
         res = sweep(learner, Cfg(), g, seeds=2, progress=False)
-        table = load(save(res, "t", root=tmp_path, overwrite=True))[0]
+        table = load_table(save(res, "t", root=tmp_path, overwrite=True))[0]
         for k in res.curve_metrics:
             for row, cell in zip(res.metrics[k], table[k]):
                 np.testing.assert_array_equal(nested(cell, row.dtype).reshape(row.shape), row, err_msg=k)

@@ -22,7 +22,7 @@ import pytest
 
 from families import FAMILIES, run, setup
 from ecjax import cli
-from ecjax.sweeps import load, progress, sweep
+from ecjax.sweeps import load_table, progress, sweep
 from ecjax.sweeps.store import write_manifest
 from ecjax.sweeps.progress import Progress
 
@@ -201,7 +201,7 @@ def test_a_stored_row_reruns_alone_from_its_metadata_and_a_changed_one_is_report
     argv = ["sweep", *RERUN[fam], "--grid", "criterion=0,1,2", "--seeds", "2", "--chunk-size", "4",
             "--name", fam, "--out", str(tmp_path), "--quiet"]
     assert cli.main(argv) == 0
-    table, meta = load(tmp_path / fam)
+    table, meta = load_table(tmp_path / fam)
     assert len(table) == 12 and meta["cli"]["chunk_widths"] == [4]
     assert meta["versions"]["jax"] and meta["git"]["commit"] is not None and meta["device"]["devices"]
     capsys.readouterr()

@@ -9,7 +9,7 @@ import pytest
 from flax import struct
 
 import ecjax
-from ecjax.sweeps import grid, load, save, sweep, zipped
+from ecjax.sweeps import grid, load, load_table, save, sweep, zipped
 from ecjax import _checks
 
 
@@ -149,7 +149,7 @@ def test_save_and_load_round_trip(tmp_path):
     fig, ax = plt.subplots()
     ax.plot([0, 1])
     out = save(res, "toy", config=ToyConfig(), root=tmp_path, figure=fig, extra={"note": "hi"})
-    table, meta = load(out)
+    table, meta = load_table(out)
     assert len(table) == 6 and set(["alpha", "seed", "final", "curve"]) <= set(table.columns)
     np.testing.assert_allclose(np.stack(table["curve"].to_numpy()), res.metrics["curve"])
     assert meta["grid"]["axes"]["alpha"]["values"] == [0.1, 0.2]
@@ -204,3 +204,36 @@ def test_split_axes_compile_once_per_value_and_agree_to_rounding():
     np.testing.assert_array_equal(split.key_hash, whole.key_hash)
     with pytest.raises(ValueError, match="split_axes"):
         sweep(toy_run, cfg, g, seeds=3, split_axes=("gamma",))
+
+
+def test_a_saved_sweep_loads_back_as_a_sweep_result(tmp_path):
+    from ecjax.sweeps import metrics
+
+    def run(cfg, key):
+        curve = cfg.alpha * jnp.arange(4.0) + jax.random.normal(key, (4,))
+        return {"final": curve[-1], "curve": curve, "beta_curve": jnp.stack([curve, -curve], -1),
+                "table": jnp.ones((2, 3)) * cfg.lr, "steps": jnp.arange(4) * 10}
+
+    metrics.declare(run, steps="steps", curves=("curve", "beta_curve"))
+    res = sweep(run, ToyConfig(), grid(alpha=[0.1, 0.1234561, 0.1234564], lr=[1.0, 2.0]), seeds=3)
+    back = load(save(res, "r", root=tmp_path))
+    assert back.grid.names == res.grid.names and back.curves == res.curves == {"curve": "steps", "beta_curve": "steps"}
+    np.testing.assert_array_equal(back.seeds, res.seeds)
+    np.testing.assert_array_equal(back.key_hash, res.key_hash)
+    for k, v in res.metrics.items():
+        np.testing.assert_array_equal(back.metrics[k], v, err_msg=k)
+    pd_equal = lambda a, b: np.testing.assert_array_equal(a.to_numpy(), b.to_numpy())
+    pd_equal(back.summary(), res.summary())
+    assert len(back.summary()) == 6  # the three alphas stay apart (exact labels)
+    assert sorted(back.curve_metrics) == ["beta_curve", "curve"]  # "table" and "steps" are not curves
+    np.testing.assert_array_equal(back.value("curve", at=30), res.metrics["curve"][:, 3])
+    np.testing.assert_allclose(back.value("curve", at="last:2"), res.metrics["curve"][:, 2:].mean(1))
+    with pytest.raises(ValueError, match="'table' is a table"):
+        back.value("table")
+    with pytest.raises(ValueError, match="no point at step 5"):
+        back.value("curve", at=5)
+    long = back.to_long()
+    assert len(long) == len(res) * 4 * (1 + 2) and set(long["step"]) == {0.0, 10.0, 20.0, 30.0}
+    sel = back.select(alpha=0.1234564, lr=2.0, seed=1)
+    assert len(sel) == 1 and sel.metrics["final"][0] == res.select(alpha=0.1234564, lr=2.0, seed=1).metrics["final"][0]
+    assert back.metadata["name"] == "r" and back.metadata["versions"]["jax"]

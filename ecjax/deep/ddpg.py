@@ -31,7 +31,7 @@ from flax import struct
 from ecjax import _checks
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
-from ecjax.sweeps import progress
+from ecjax.sweeps import metrics, progress
 from ecjax.envs import control
 
 
@@ -546,6 +546,11 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
 def train(cfg: DDPGConfig, key: jax.Array) -> dict[str, jax.Array]:
     """The curves of :func:`train_state`: the jittable ``train(config, key)`` the sweep runs."""
     return train_state(cfg, key)[1]
+
+
+metrics.declare(train, steps="steps",
+                curves=("train_return", "test_return", "test_return_sigma", "test_episodes", "critic_loss",
+                 "actor_loss", "q_mean", "episodes_terminated", "episodes_truncated", "first_bad_step"))
 
 
 def policy(cfg: DDPGConfig, ts: TrainState, obs: jax.Array) -> jax.Array:

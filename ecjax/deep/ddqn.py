@@ -33,7 +33,7 @@ from ecjax import _checks
 from ecjax._numerics import pairwise_mean
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
-from ecjax.sweeps import progress
+from ecjax.sweeps import metrics, progress
 from ecjax.deep.networks import q_network
 from ecjax.envs import gym
 
@@ -395,6 +395,11 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
 def train(cfg: DDQNConfig, key: jax.Array) -> dict[str, jax.Array]:
     """The curves of :func:`train_state`: the jittable ``train(config, key)`` the sweep runs."""
     return train_state(cfg, key)[1]
+
+
+metrics.declare(train, steps="steps",
+                curves=("train_return", "test_return", "test_return_beta", "test_episodes", "td_loss", "q_mean",
+                 "episodes_terminated", "episodes_truncated", "first_bad_step"))
 
 
 def q_values(cfg: DDQNConfig, params, obs) -> jax.Array:

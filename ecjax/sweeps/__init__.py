@@ -8,11 +8,12 @@ on disk), ``distributed`` (several processes), ``progress`` (the bar, fed from i
 from ecjax.sweeps.grid import Axis, Grid, Zip, axis, grid, point_hash, zipped
 from ecjax.sweeps.result import SweepResult
 from ecjax.sweeps.resume import DamagedChunkWarning
-from ecjax.sweeps.store import check_writable, load, provenance, save, verify, write_manifest
+from ecjax.sweeps.store import check_writable, from_table, load, load_table, provenance, save, verify, write_manifest
 from ecjax.sweeps.sweep import agent_keys, sweep
 
 __all__ = [
     "Axis", "Grid", "Zip", "axis", "grid", "zipped", "point_hash",
-    "SweepResult", "sweep", "agent_keys", "save", "load", "provenance", "verify", "write_manifest",
+    "SweepResult", "sweep", "agent_keys", "save", "load", "load_table", "from_table", "provenance", "verify",
+    "write_manifest",
     "check_writable", "DamagedChunkWarning",
 ]

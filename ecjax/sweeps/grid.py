@@ -113,7 +113,9 @@ class Grid:
             "blocks": [[a.name for a in b] for b in self.blocks],
             "axes": {
                 a.name: {
-                    "values": a.values.tolist() if a.values.size <= 4096 else {"shape": list(a.values.shape)},
+                    # scalar axes always (a table is read back against them); big array axes by shape
+                    "values": (a.values.tolist() if a.is_scalar or a.values.size <= 4096
+                               else {"shape": list(a.values.shape)}),
                     "labels": list(a.labels) if a.labels else None,
                 }
                 for a in self.axes

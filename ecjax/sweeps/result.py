@@ -25,6 +25,10 @@ class SweepResult:
       timing: ``compile_s``, ``run_s``, ``wall_s`` of the sweep call.
       name: the sweep's name, if any.
       axis_index: ``{axis name: [N]}`` each row's index into that axis' values.
+      curves: ``{curve metric: step metric}`` the learner's curves and the per-row metric holding
+        their env steps (:func:`ecjax.sweeps.metrics.declare`); other array metrics are tables.
+      metadata: for a result read back by :func:`ecjax.sweeps.load`, the rest of its metadata
+        (config, provenance, what the experiment added); empty for a fresh one.
     """
 
     grid: Grid
@@ -36,6 +40,8 @@ class SweepResult:
     timing: dict[str, float]
     name: str | None = None
     axis_index: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    curves: dict[str, str] = dataclasses.field(default_factory=dict)
+    metadata: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.seeds.shape[0])
@@ -45,9 +51,18 @@ class SweepResult:
         return [k for k, v in self.metrics.items() if v.ndim == 1 and v.dtype != object]
 
     @property
-    def curve_metrics(self) -> list[str]:
+    def array_metrics(self) -> list[str]:
         """Array-valued metrics (``[N, T, ...]``, or ``[N]`` of arrays when static axes change T)."""
         return [k for k, v in self.metrics.items() if v.ndim > 1 or v.dtype == object]
+
+    @property
+    def curve_metrics(self) -> list[str]:
+        """The curves: declared ones (:attr:`curves`) and those given a step axis, in metric order.
+
+        A result from a ``run`` that declares nothing treats every array metric as a curve."""
+        if not self.curves and not self.step_axes:
+            return self.array_metrics
+        return [k for k in self.metrics if k in self.curves or k in self.step_axes]
 
     def axis_column(self, name: str) -> np.ndarray:
         """``[N]`` a table column for an axis: the value, or the label / index for array-valued axes."""
@@ -92,14 +107,18 @@ class SweepResult:
         return pd.DataFrame(cols)
 
     def select(self, **conditions: Any) -> "SweepResult":
-        """The rows whose axes (or ``seed``) equal the given values (floats compared with isclose)."""
+        """The rows whose axes (or ``seed``) equal the given values.
+
+        A float matches exactly, or else the one value of the axis it is close to (``np.isclose``,
+        e.g. 0.3 for ``np.linspace``'s 0.30000000000000004); two close values are ambiguous, refused.
+        """
         mask = np.ones(len(self), bool)
         for n, want in conditions.items():
             col = self.seeds if n == "seed" else self.axis_column(n) if n in self.grid.names else None
             if col is None:
                 raise ValueError(f"select(): unknown axis '{n}'; axes are {list(self.grid.names)} and 'seed'")
             if col.dtype.kind in "fc":
-                mask &= np.isclose(col.astype(float), float(want))
+                mask &= _float_match(n, col.astype(float), float(want))
             else:
                 mask &= col == want
         return dataclasses.replace(
@@ -111,33 +130,113 @@ class SweepResult:
             metrics={k: v[mask] for k, v in self.metrics.items()},
         )
 
-    def summary(self, metrics: list[str] | None = None, level: float = 0.9) -> pd.DataFrame:
-        """Mean and a ``level`` t-confidence interval over seeds, per grid point, for scalar metrics."""
+    def steps(self, name: str) -> np.ndarray | None:
+        """A curve's env steps: ``[T]`` (given to the sweep), ``[N, T]`` (the rows' step metric), or None."""
+        self._check_metric(name)
+        if name in self.step_axes:
+            return self.step_axes[name]
+        step = self.curves.get(name)
+        return None if step is None or step not in self.metrics else self.metrics[step]
+
+    def curve(self, name: str) -> tuple[np.ndarray | None, np.ndarray]:
+        """``(steps [T] or [N, T] or None, values [N, T, ...])`` of a curve metric."""
+        return self.steps(name), self.metrics[name]
+
+    def value(self, name: str, at: str | int = "final") -> np.ndarray:
+        """``[N, ...]`` one value per row: a scalar metric as it is; a curve at ``at``.
+
+        ``at``: ``"final"`` (the last point), ``"last:k"`` (the NaN-aware mean of the last k points),
+        or an int env step (the point recorded at that step).  Tables (arrays that are not curves,
+        such as ``q [S, A]``) are refused: they have no final value.
+        """
+        self._check_metric(name)
+        v = self.metrics[name]
+        if name not in self.curve_metrics:
+            if v.ndim == 1 and v.dtype != object:
+                return v
+            raise ValueError(f"metric '{name}' is a table, not a curve or a scalar; curves are {self.curve_metrics}")
+        rows = [np.asarray(r, float) for r in v]
+        if at == "final":
+            return _stack([r[-1] for r in rows])
+        if isinstance(at, str) and at.startswith("last:"):
+            k = _positive(at[5:], "at")
+            return _stack([_nanmean(r[-k:]) for r in rows])
+        if isinstance(at, (int, np.integer)) and not isinstance(at, bool):
+            steps = self.steps(name)
+            if steps is None:
+                raise ValueError(f"argument 'at': metric '{name}' has no step axis to find step {at} in")
+            out = []
+            for i, r in enumerate(rows):
+                st = np.asarray(steps if np.ndim(steps) == 1 else steps[i])
+                hit = np.flatnonzero(st == at)
+                if hit.size == 0:
+                    raise ValueError(f"argument 'at': metric '{name}' has no point at step {at}; its steps are "
+                                     f"{st.tolist()[:8]}{' ...' if st.size > 8 else ''}")
+                out.append(r[hit[0]])
+            return _stack(out)
+        raise ValueError(f"argument 'at' must be 'final', 'last:K' or an env step (int); got {at!r}")
+
+    def summary(self, metrics: list[str] | None = None, level: float = 0.9, at: str | int = "final") -> pd.DataFrame:
+        """Per grid point: ``n`` (rows), each metric's mean and ``<metric>_ci``, the half-width of a
+        ``level`` t-interval over seeds.
+
+        Scalar metrics as they are, curves at ``at`` (see :meth:`value`; a curve with a trailing axis,
+        such as ``v_beta [T, B]``, gives one column per index).  NaNs (an evaluation with no finished
+        episode) are left out; ``<metric>_n`` then says how many values remained.  Default metrics:
+        every scalar and curve.
+        """
         from scipy import stats  # optional dependency of the summary only
 
-        metrics = metrics or self.scalar_metrics
-        frame = self.to_frame()
-        by = list(self.grid.names)
+        metrics = metrics or [k for k in self.metrics if k in self.scalar_metrics or k in self.curve_metrics]
+        values = {m: self.value(m, at) for m in metrics}
+        ids = {n: self.axis_column(n) for n in self.grid.names}
+        frame = pd.DataFrame({**ids, "_row": np.arange(len(self))})
         rows = []
-        groups = frame.groupby(by, sort=False) if by else [((), frame)]
-        for key, sub in groups:
+        for key, sub in (frame.groupby(list(ids), sort=False) if ids else [((), frame)]):
             key = key if isinstance(key, tuple) else (key,)
-            row = dict(zip(by, key))
-            row["n"] = len(sub)
+            row = {**dict(zip(ids, key)), "n": len(sub)}
+            idx = sub["_row"].to_numpy()
             for m in metrics:
-                x = sub[m].to_numpy(dtype=float)
-                mean = float(np.mean(x))
-                half = float(stats.t.ppf(0.5 + level / 2, len(x) - 1) * stats.sem(x)) if len(x) > 1 else float("nan")
-                row[m] = mean
-                row[f"{m}_ci"] = half
+                x = np.asarray(values[m][idx], float).reshape(len(idx), -1)
+                for j in range(x.shape[1]):
+                    col = m if x.shape[1] == 1 else f"{m}[{j}]"
+                    xj = x[:, j][np.isfinite(x[:, j])]
+                    row[col] = float(xj.mean()) if xj.size else float("nan")
+                    row[f"{col}_ci"] = (float(stats.t.ppf(0.5 + level / 2, xj.size - 1) * stats.sem(xj))
+                                        if xj.size > 1 else float("nan"))
+                    if xj.size != len(idx):
+                        row[f"{col}_n"] = int(xj.size)
             rows.append(row)
         return pd.DataFrame(rows)
 
-    def curve(self, name: str) -> tuple[np.ndarray | None, np.ndarray]:
-        """``(steps [T] or None, values [N, T, ...])`` of a curve metric."""
+    def to_long(self, metrics: list[str] | None = None) -> pd.DataFrame:
+        """A tidy table of curves (for pandas / seaborn): one row per (agent, curve, point, index).
+
+        Columns: the id columns (axes, ``<axis>.value``, ``seed``), ``metric``, ``point`` (the curve
+        index), ``step`` (env steps, NaN where unknown), ``index`` (the trailing index, e.g. into a β
+        grid; 0 for plain curves) and ``value``.  ``to_long().to_csv(path)`` for other tools.
+        """
+        metrics = self.curve_metrics if metrics is None else metrics
+        ids = self.id_columns()
+        parts = []
+        for m in metrics:
+            if m not in self.curve_metrics:
+                raise ValueError(f"argument 'metrics': '{m}' is not a curve; curves are {self.curve_metrics}")
+            steps = self.steps(m)
+            for i, r in enumerate(self.metrics[m]):
+                flat = np.asarray(r, float).reshape(np.shape(r)[0], -1)
+                T, B = flat.shape
+                st = np.full(T, np.nan) if steps is None else np.asarray(
+                    steps if np.ndim(steps) == 1 else steps[i], float)
+                cols = {k: [v[i]] * (T * B) for k, v in ids.items()}
+                parts.append(pd.DataFrame({**cols, "metric": m, "point": np.repeat(np.arange(T), B),
+                                           "step": np.repeat(st, B), "index": np.tile(np.arange(B), T),
+                                           "value": flat.ravel()}))
+        return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+
+    def _check_metric(self, name: str) -> None:
         if name not in self.metrics:
             raise ValueError(f"unknown metric '{name}'; metrics are {list(self.metrics)}")
-        return self.step_axes.get(name), self.metrics[name]
 
     def metric(self, name: str, **conditions: Any) -> np.ndarray:
         """A metric's values, optionally for the rows matching ``conditions`` (see :meth:`select`)."""
@@ -145,3 +244,35 @@ class SweepResult:
         if name not in r.metrics:
             raise ValueError(f"unknown metric '{name}'; metrics are {list(r.metrics)}")
         return r.metrics[name]
+
+
+def _stack(xs: list) -> np.ndarray:
+    return np.stack([np.asarray(x, float) for x in xs]) if xs else np.zeros(0)
+
+
+def _nanmean(x: np.ndarray) -> np.ndarray:
+    """The mean over axis 0 of the finite entries (NaN where there are none), without warnings."""
+    finite = np.isfinite(x)
+    n = finite.sum(0)
+    return np.where(n > 0, np.where(finite, x, 0.0).sum(0) / np.maximum(n, 1), np.nan)
+
+
+def _positive(text: str, name: str) -> int:
+    try:
+        k = int(text)
+    except ValueError:
+        k = 0
+    if k < 1:
+        raise ValueError(f"argument '{name}': 'last:K' needs a positive integer K; got {text!r}")
+    return k
+
+
+def _float_match(name: str, col: np.ndarray, want: float) -> np.ndarray:
+    exact = col == want
+    if exact.any():
+        return exact
+    close = np.isclose(col, want)
+    if len(np.unique(col[close])) > 1:
+        raise ValueError(f"select(): {name}={want!r} is close to several of its values "
+                         f"{np.unique(col[close]).tolist()[:4]}; give one of them exactly")
+    return close

@@ -38,6 +38,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ecjax.sweeps.grid import Axis, Grid
 from ecjax.sweeps.result import SweepResult
 
 PACKAGES = ("ecjax", "jax", "jaxlib", "flax", "optax", "chex", "numpy", "scipy", "pandas", "pyarrow", "matplotlib", "gymnax",
@@ -203,12 +204,12 @@ def _table(result: SweepResult) -> pa.Table:
     bytes (Python lists of floats would cost several times that for a big sweep).  ``pd.read_parquet``
     gives each curve cell back as an array (nested ones as object arrays of arrays), as before.
     """
-    cols: dict[str, Any] = result.id_columns()
+    cols: dict[str, Any] = {**result.id_columns(), KEY_HASH: result.key_hash}
     names = [*cols, *result.metrics]
-    curves = set(result.curve_metrics)
-    cols.update({k: v for k, v in result.metrics.items() if k not in curves})
+    arrays = set(result.array_metrics)
+    cols.update({k: v for k, v in result.metrics.items() if k not in arrays})
     table = pa.Table.from_pandas(pd.DataFrame(cols), preserve_index=False)
-    for k in result.curve_metrics:
+    for k in result.array_metrics:
         v = result.metrics[k]
         col = _ragged([np.asarray(r) for r in v]) if v.dtype == object else _dense(v)
         table = table.add_column(names.index(k), k, col)
@@ -503,6 +504,7 @@ def save(
         "seeds": sorted(set(result.seeds.tolist())),
         "metrics": {k: list(v.shape[1:]) for k, v in result.metrics.items()},
         "step_axes": {k: v.tolist() for k, v in result.step_axes.items()},
+        "curves": result.curves,
         "timing": result.timing,
         "config": describe(config),
         **provenance(),
@@ -520,7 +522,7 @@ def save(
     return out
 
 
-def load(path: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, Any]]:
+def load_table(path: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Reads back ``(table, metadata)`` from a folder written by :func:`save`, after checking it.
 
     Every file the manifest lists is checked first (see :func:`verify`); the table and metadata are
@@ -532,3 +534,89 @@ def load(path: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, Any]]:
     table = pd.read_parquet(io.BytesIO(data["table.parquet"]))
     meta = json.loads(data["metadata.json"])
     return table, meta
+
+
+def load(path: str | os.PathLike) -> SweepResult:
+    """The :class:`SweepResult` saved in a folder (verified first, see :func:`load_table`).
+
+    ``summary``, ``select``, ``curve``, ``value`` and ``to_long`` work as on the sweep's own result;
+    ``timing`` is the stored one and ``metadata`` holds the rest of ``metadata.json`` (config,
+    provenance).  The grid is rebuilt from the metadata and checked against the table's columns.
+    Array-valued axes too large to be stored in the metadata come back as their index.
+    """
+    table, meta = load_table(path)
+    return from_table(table, meta, where=str(path))
+
+
+def from_table(table: pd.DataFrame, meta: Mapping[str, Any], where: str = "the table") -> SweepResult:
+    """A :class:`SweepResult` from a saved table and its metadata (see :func:`load`)."""
+    if not isinstance(meta.get("grid"), Mapping) or "blocks" not in meta["grid"] or "axes" not in meta["grid"]:
+        raise ValueError(f"argument 'path': {where}/metadata.json has no grid description; it was not written by "
+                         "ecjax.sweeps.save")
+    g = _grid_of(meta["grid"])
+    n_seeds = len(meta.get("seeds") or [0])
+    if len(table) != g.size * n_seeds or "seed" not in table.columns:
+        raise ValueError(f"argument 'path': {where}/table.parquet has {len(table)} rows, but its grid "
+                         f"({g.size} points) x {n_seeds} seeds has {g.size * n_seeds}")
+    index = {k: np.repeat(v, n_seeds) for k, v in g.indices().items()}
+    axes = {a.name: a.values[index[a.name]] for a in g.axes}
+    result = SweepResult(grid=g, axes=axes, seeds=table["seed"].to_numpy(np.int64),
+                         key_hash=(table[KEY_HASH].to_numpy(np.int64) if KEY_HASH in table.columns
+                                   else np.full(len(table), -1, np.int64)),
+                         metrics={}, step_axes={k: np.asarray(v) for k, v in meta.get("step_axes", {}).items()},
+                         timing=dict(meta.get("timing", {})), name=meta.get("name"), axis_index=index,
+                         curves=dict(meta.get("curves", {})))
+    for name, col in result.id_columns().items():  # what is read back is checked against the grid
+        if name != "seed" and (name not in table.columns or not _same(table[name].to_numpy(), col)):
+            raise ValueError(f"argument 'path': {where}/table.parquet's column '{name}' does not match the grid in "
+                             "metadata.json (rows out of product order, or edited)")
+    ids = set(result.id_columns()) | {KEY_HASH}
+    result.metrics = {c: _column(table[c]) for c in table.columns if c not in ids}
+    result.metadata = {k: v for k, v in meta.items() if k not in ("grid", "step_axes", "timing", "curves")}
+    return result
+
+
+KEY_HASH = "key_hash"  # the table column holding each row's grid-point hash (the one folded into its key)
+
+
+def _grid_of(desc: Mapping[str, Any]) -> Grid:
+    blocks = []
+    for names in desc["blocks"]:
+        block = []
+        for n in names:
+            a = desc["axes"][n]
+            labels = tuple(a["labels"]) if a.get("labels") else None
+            values = a["values"]
+            if isinstance(values, Mapping):  # described by shape only: the index stands for the value
+                values = np.arange(values["shape"][0])
+            block.append(Axis(n, np.asarray(values), labels))
+        blocks.append(tuple(block))
+    return Grid(tuple(blocks))
+
+
+def _same(stored: np.ndarray, expected: np.ndarray) -> bool:
+    if stored.shape != expected.shape:
+        return False
+    if np.asarray(expected).dtype.kind in "fc":
+        return bool(np.allclose(stored.astype(float), expected.astype(float), rtol=0, atol=0, equal_nan=True))
+    return bool((stored.astype(str) == np.asarray(expected).astype(str)).all())
+
+
+def _cell(v: Any) -> np.ndarray:
+    """A Parquet list cell (nested lists come back as object arrays of arrays) as one array."""
+    if isinstance(v, np.ndarray) and v.dtype == object:
+        return np.stack([_cell(x) for x in v]) if len(v) else np.zeros((0,))
+    return np.asarray(v)
+
+
+def _column(col: pd.Series) -> np.ndarray:
+    """A table column as a metric: ``[N]`` scalars, ``[N, T, ...]`` arrays, or ``[N]`` of arrays if ragged."""
+    first = col.iloc[0] if len(col) else None
+    if not isinstance(first, (np.ndarray, list)):
+        return col.to_numpy()
+    cells = [_cell(v) for v in col]
+    if len({c.shape for c in cells}) == 1 and cells[0].dtype != object:
+        return np.stack(cells)
+    out = np.empty(len(cells), dtype=object)
+    out[:] = cells
+    return out

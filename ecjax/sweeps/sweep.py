@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ecjax.sweeps import distributed, fields, memory
+from ecjax.sweeps import metrics as metrics_of
 from ecjax.sweeps.progress import Progress, reporting
 from ecjax.sweeps.resume import ChunkStore, fingerprint
 from ecjax.sweeps.grid import Grid, as_grid, point_hash
@@ -321,6 +322,7 @@ def sweep(
                 "host_bytes": host, "calls": runner.plan},
         name=name,
         axis_index=rows.index,
+        curves=metrics_of.curves_of(run),
     )
 
 

@@ -23,7 +23,7 @@ from flax import struct
 
 from ecjax import _checks
 from ecjax._numerics import ordered_cumsum, ordered_dot, ordered_sum
-from ecjax.sweeps import progress
+from ecjax.sweeps import metrics, progress
 from ecjax import criterion as crit
 from ecjax.dp import alpha as al
 from ecjax.dp import operators as bm
@@ -352,8 +352,9 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
     Returns:
       ``v_greedy, v_mix [T/K + 1]``, ``v_beta [T/K + 1, B]``, ``q_err, q_alpha_err [T/K + 1]``
       (exact, at ``mdp.p0``), ``train_return [T/K + 1]`` (mean discounted return of the
-      episodes finished in each block; NaN if none), ``episode_returns [max_episodes]``,
-      ``episodes`` (count), the final ``q`` and ``q_alpha``, and the exact ``v_star_start``.
+      episodes finished in each block; NaN if none), ``steps [T/K + 1]`` (the env steps of each
+      point: 0, K, 2K, ...), ``episode_returns [max_episodes]``, ``episodes`` (count), the final
+      ``q`` and ``q_alpha``, and the exact ``v_star_start``.
     """
     mdp, tab = cfg.mdp, sampling_tables(cfg)
     exact = exact_solution(cfg)
@@ -393,4 +394,8 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
         "q": state.q,
         "q_alpha": state.q_alpha,
         "v_star_start": ordered_dot(mdp.p0, exact.v_star),
+        "steps": jnp.arange(n_blocks + 1, dtype=jnp.int32) * K,
     }
+
+
+metrics.declare(train, steps="steps", curves=("v_greedy", "v_mix", "v_beta", "q_err", "q_alpha_err", "train_return"))
