@@ -101,5 +101,5 @@ def criterion_index(name_or_index) -> int:
 
 def field(default: int = STANDARD):
     """A config's criterion leaf (``[]`` int32, a vmappable sweep axis).  Sweeps take its names as
-    well as its indices (:func:`criterion_index` encodes them; the names become the axis' labels)."""
-    return struct.field(default=default, metadata={"encode": criterion_index})
+    well as its indices (:func:`criterion_index` encodes them), and label the axis by name."""
+    return struct.field(default=default, metadata={"encode": criterion_index, "names": NAMES})

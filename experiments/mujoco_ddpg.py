@@ -162,8 +162,13 @@ def load_env(root: Path, env: str, final_points: int) -> dict:
             "agent_steps_per_s": meta.get("agent_steps_per_s"), "git": meta.get("git"), "loaded_from_disk": True}
 
 
+def _criterion(frame) -> np.ndarray:
+    # tables saved since criteria are labelled by name keep the number beside the label
+    return (frame["criterion.value"] if "criterion.value" in frame else frame["criterion"]).to_numpy()
+
+
 def _rows(frame, key, sigma, c):
-    m = (np.isclose(frame["sigma"].to_numpy(np.float64), sigma, atol=1e-6)) & (frame["criterion"].to_numpy() == c)
+    m = (np.isclose(frame["sigma"].to_numpy(np.float64), sigma, atol=1e-6)) & (_criterion(frame) == c)
     # curves come back from parquet as (object) arrays of arrays: through lists to a float array
     return np.stack([np.asarray(v.tolist() if hasattr(v, "tolist") else v, np.float64) for v in frame[key][m]])
 
@@ -183,7 +188,7 @@ def summarize(frame, sigmas, k: int):
                 "episodes_terminated": int(_rows(frame, "episodes_terminated", s, c).sum()),
                 "episodes_truncated": int(_rows(frame, "episodes_truncated", s, c).sum()),
                 "diverged": int(np.sum(frame["diverged"].to_numpy()[
-                    np.isclose(frame["sigma"].to_numpy(np.float64), s, atol=1e-6) & (frame["criterion"].to_numpy() == c)]))
+                    np.isclose(frame["sigma"].to_numpy(np.float64), s, atol=1e-6) & (_criterion(frame) == c)]))
                 if "diverged" in frame else None,
             }
             bands[f"sigma={s:g}/{crit.NAMES[c]}"] = {key: [v.tolist() for v in band(arr)]

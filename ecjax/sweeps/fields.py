@@ -4,8 +4,9 @@ A grid axis names a config field by its dotted path (``"mdp.gamma"``).  Before a
 :func:`prepare` turns each axis' values into what the field holds, refusing what would be silently
 changed on the way in:
 
-* a field declared with ``metadata={"encode": f}`` (the criterion: :func:`ecjax.criterion.field`)
-  takes whatever ``f`` accepts (``"expected"`` or ``1``); names become the axis' labels;
+* a field declared with ``metadata={"encode": f, "names": ...}`` (the criterion:
+  :func:`ecjax.criterion.field`) takes whatever ``f`` accepts (``"expected"`` or ``1``), and its
+  values are labelled by name (the table says ``expected``, ``criterion.value`` says 1);
 * an integer leaf takes integers only (``1.5`` is refused, not truncated to 1), a bool leaf 0/1;
 * a static int field takes integral numbers (``1000.0`` from a ``start:stop:count`` axis is 1000);
 * scalars on an array field become constant arrays (α = 0.3 on an α(s) map), labelled by the
@@ -93,7 +94,10 @@ def _prepare_axis(config: Any, a: Axis) -> Axis:
             coded = [encode(np.asarray(v).item() if np.ndim(v) == 0 else v) for v in vals]
         except ValueError as e:
             raise ValueError(f"grid axis '{a.name}': {e}") from None
-        if labels is None and vals.dtype.kind == "U":
+        names = f.metadata.get("names")
+        if labels is None and names is not None:
+            labels = tuple(names[c] for c in coded)
+        elif labels is None and vals.dtype.kind == "U":
             labels = tuple(str(v) for v in vals)
         vals = np.asarray(coded)
     static = is_static(config, a.name)

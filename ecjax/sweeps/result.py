@@ -115,6 +115,8 @@ class SweepResult:
         mask = np.ones(len(self), bool)
         for n, want in conditions.items():
             col = self.seeds if n == "seed" else self.axis_column(n) if n in self.grid.names else None
+            if n in self.grid.names and not isinstance(want, str) and self.value_column(n) is not None:
+                col = self.value_column(n)  # a labelled axis given by its number (criterion=1, alpha=0.3)
             if col is None:
                 raise ValueError(f"select(): unknown axis '{n}'; axes are {list(self.grid.names)} and 'seed'")
             if col.dtype.kind in "fc":
