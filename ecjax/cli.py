@@ -192,6 +192,7 @@ def cmd_sweep(args) -> int:
     from ecjax.sweeps.store import check_writable
 
     _distributed(args)  # before anything touches JAX
+    compilation_cache(args.no_cache)
     spec = resolve(args)
     name = args.name or f"{spec['experiment']}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     import jax
@@ -209,8 +210,31 @@ def cmd_sweep(args) -> int:
     if writer:  # every process holds the whole result; one writes it
         out = save(res, name, config=cfg, root=args.out, overwrite=args.overwrite or args.resume,
                    extra={"cli": {**spec, "processes": jax.process_count()}})
-        print(f"{len(res)} agents in {res.timing['wall_s']:.1f}s -> {out}/")
+        t = res.timing
+        print(f"{len(res)} agents in {t['wall_s']:.1f}s (compile {t['compile_s']:.1f}s, run {t['run_s']:.1f}s, "
+              f"{t['chunks_run']} of {t['chunks']} chunks run) -> {out}/")
     return 0
+
+
+def compilation_cache(off: bool) -> str | None:
+    """JAX's persistent compilation cache for the ``ecjax`` command, in the user's cache folder
+    (``$XDG_CACHE_HOME/ecjax/xla``, else ``~/.cache/ecjax/xla``): a sweep run again, or a row re-run,
+    skips its tens of seconds of compiling.  JAX keys each entry on the program, the compiler's
+    flags and versions, so a hit is the program a fresh compile gives.  ``--no-cache`` turns it off."""
+    import os
+
+    if off or os.environ.get("ECJAX_NO_CACHE"):
+        return None
+    import jax
+
+    folder = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ecjax" / "xla"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None  # an unwritable cache folder costs compile time, never a result
+    if jax.config.jax_compilation_cache_dir is None:  # a cache set by the caller (e.g. the tests) is kept
+        jax.config.update("jax_compilation_cache_dir", str(folder))
+    return str(folder)
 
 
 def _distributed(args) -> None:
@@ -259,34 +283,61 @@ def _axis_columns(table, meta) -> list[str]:
     return [n for b in meta["grid"]["blocks"] for n in b]
 
 
-def cmd_show(args) -> int:
-    from scipy import stats
+def _result(path: str):
+    """A verified results folder as a :class:`~ecjax.sweeps.SweepResult` (see :func:`_load`)."""
+    from ecjax.sweeps import from_table
 
-    table, meta = _load(args.results)
-    by = _axis_columns(table, meta)
-    labels = _label_columns(by)
-    scalars = [c for c in table.columns if c not in labels and np.asarray(table[c].iloc[0]).ndim == 0
-               and np.issubdtype(np.asarray(table[c].iloc[0]).dtype, np.number)]
-    curves = [c for c in table.columns if c not in labels + scalars]
-    finals = {c: table[c].map(lambda v: float(np.asarray(v.tolist() if hasattr(v, "tolist") else v, float)
-                                               .reshape(len(v), -1)[-1, 0]) if len(v) else np.nan)
-              for c in curves if np.asarray(table[c].iloc[0]).ndim >= 1}
-    frame = table[by + ["seed"] + scalars].assign(**{f"{c}[-1]": v for c, v in finals.items()})
-    cols = scalars + [f"{c}[-1]" for c in finals]
-    rows = []
-    for key, sub in (frame.groupby(by, sort=False) if by else [((), frame)]):
-        key = key if isinstance(key, tuple) else (key,)
-        row = {**dict(zip(by, key)), "n": len(sub)}
-        for c in cols:
-            x = sub[c].to_numpy(float)
-            x = x[np.isfinite(x)]
-            half = float(stats.t.ppf(0.95, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else np.nan
-            row[c] = f"{x.mean():.4g} ± {half:.2g}" if x.size else "nan"
-        rows.append(row)
+    table, meta = _load(path)
+    return from_table(table, meta, where=str(path))
+
+
+def _at(text: str) -> str | int:
+    """``--at``: ``final``, ``last:K`` or an env step."""
+    return int(text) if text.lstrip("-").isdigit() else text
+
+
+def show_metrics(res, asked: list[str] | None) -> list[str]:
+    """What ``show`` summarises: the asked metrics, else every scalar and curve but the step axes."""
+    usable = [k for k in res.metrics if k in res.scalar_metrics or k in res.curve_metrics]
+    if asked:
+        bad = [m for m in asked if m not in usable]
+        if bad:
+            tables = [m for m in bad if m in res.metrics]
+            raise ValueError(f"argument --metrics: {bad} " + ("are tables, not curves or scalars; " if tables else
+                             "are not metrics; ") + f"choose from {usable}")
+        return list(asked)
+    steps = set(res.curves.values())
+    return [k for k in usable if k not in steps]
+
+
+def cmd_show(args) -> int:
+    res = _result(args.results)
+    metrics = show_metrics(res, args.metrics)
+    summary = res.summary(metrics, level=args.level, at=args.at)
+    by = list(res.grid.names)
+    n_seeds = len(set(res.seeds.tolist()))
+    at = {"final": "the final point"}.get(args.at, f"{args.at}" if isinstance(args.at, str) else f"step {args.at}")
+    print(f"{res.name}: {len(res)} agents = {res.grid.size} grid points x {n_seeds} seeds; mean ± "
+          f"{args.level:.0%} t-interval over seeds; curves at {at}")
     import pandas as pd
 
-    print(f"{meta['name']}: {meta['rows']} rows; mean ± 90% CI over seeds (curves: last value)")
-    print(pd.DataFrame(rows).to_string(index=False))
+    for m in metrics:
+        cols = [c for c in summary.columns if c == m or (c.startswith(f"{m}[") and not c.endswith(("_ci", "_n")))]
+        if not cols:
+            print(f"\n{m}: no values (an empty trailing axis)")
+            continue
+        rows = []
+        for _, r in summary.iterrows():
+            row = {b: r[b] for b in by}
+            for c in cols:
+                mean, half = r[c], r[f"{c}_ci"]
+                cell = "nan" if not np.isfinite(mean) else f"{mean:.4g}" + ("" if not np.isfinite(half) else f" ± {half:.2g}")
+                if f"{c}_n" in summary.columns and np.isfinite(r.get(f"{c}_n", np.nan)):
+                    cell += f" (n={int(r[f'{c}_n'])})"
+                row[c] = cell
+            rows.append(row)
+        print(f"\n{m}" + (" (curve)" if m in res.curve_metrics else ""))
+        print(pd.DataFrame(rows).to_string(index=False))
     return 0
 
 
@@ -331,6 +382,7 @@ def cmd_rerun(args) -> int:
     from ecjax.sweeps import axis, grid, sweep
     from ecjax.sweeps.store import provenance
 
+    compilation_cache(args.no_cache)
     table, meta = _load(args.results)
     spec = meta.get("cli")
     if spec is None:
@@ -400,6 +452,7 @@ def main(argv=None) -> int:
     s.add_argument("--restart", action="store_true", help="with --resume: discard chunks of a different sweep")
     s.add_argument("--overwrite", action="store_true", help="replace an existing OUT/NAME (as a whole)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--no-cache", action="store_true", help="do not use the persistent compilation cache")
     s.add_argument("--distributed", action="store_true",
                    help="run over several processes: jax.distributed finds its cluster (SLURM, TPU pods, ...)")
     s.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="process 0's address (jax.distributed)")
@@ -408,17 +461,22 @@ def main(argv=None) -> int:
     s.add_argument("--name", default=None, help="results folder name (default: EXPERIMENT-YYYYmmdd-HHMMSS)")
     s.add_argument("--out", default="results")
     s.set_defaults(fn=cmd_sweep)
-    for name, fn, helptext in (("show", cmd_show, "summary table: mean and 90%% CI per grid point"),
-                               ("plot", cmd_plot, "curves per grid point -> RESULTS_DIR/plot.png")):
-        c = sub.add_parser(name, help=helptext)
-        c.add_argument("results", metavar="RESULTS_DIR")
-        if name == "plot":
-            c.add_argument("--metrics", nargs="+", default=None)
-        c.set_defaults(fn=fn)
+    c = sub.add_parser("show", help="summary per grid point: mean and a t-interval over seeds, curves at a point")
+    c.add_argument("results", metavar="RESULTS_DIR")
+    c.add_argument("--metrics", nargs="+", default=None, help="scalars or curves (default: all but tables)")
+    c.add_argument("--at", type=_at, default="final", help="where to read curves: final, last:K (mean of the last "
+                   "K points, NaN-aware) or an env step")
+    c.add_argument("--level", type=float, default=0.9, help="interval level (default 0.9)")
+    c.set_defaults(fn=cmd_show)
+    c = sub.add_parser("plot", help="curves per grid point -> RESULTS_DIR/plot.png")
+    c.add_argument("results", metavar="RESULTS_DIR")
+    c.add_argument("--metrics", nargs="+", default=None)
+    c.set_defaults(fn=cmd_plot)
     # report commands: each module below adds its own subcommand (add_parser(sub)).
     r = sub.add_parser("rerun", help="re-run one row alone from its metadata and check it matches")
     r.add_argument("results", metavar="RESULTS_DIR")
     r.add_argument("--row", type=int, required=True)
+    r.add_argument("--no-cache", action="store_true", help="do not use the persistent compilation cache")
     r.set_defaults(fn=cmd_rerun)
     args = p.parse_args(argv)
     try:

@@ -64,6 +64,17 @@ def test_rerun_reproduces_rows_alone_and_reports_a_tampered_one(swept, capsys):
     assert "does NOT match" in out and "episodes" in out and "package versions differ" in out
 
 
+def test_show_reads_curves_at_a_point_and_refuses_tables(swept, capsys):
+    assert cli.main(["show", str(swept / "s"), "--metrics", "v_greedy", "episodes", "--at", "1000"]) == 0
+    out = capsys.readouterr().out
+    assert "v_greedy (curve)" in out and "curves at step 1000" in out and "expected" in out
+    for argv, match in ((["--metrics", "q"], "tables"), (["--at", "last:0"], "last:K"), (["--at", "7"], "step 7"),
+                        (["--metrics", "nope"], "not metrics")):
+        assert cli.main(["show", str(swept / "s"), *argv]) == 2
+        err = capsys.readouterr().err
+        assert match in err and err.count("\n") == 1, err
+
+
 def test_show_and_plot(swept, capsys):
     assert cli.main(["show", str(swept / "s")]) == 0
     out = capsys.readouterr().out

@@ -205,6 +205,10 @@ def test_a_stored_row_reruns_alone_from_its_metadata_and_a_changed_one_is_report
     assert len(table) == 12 and meta["cli"]["chunk_widths"] == [4]
     assert meta["versions"]["jax"] and meta["git"]["commit"] is not None and meta["device"]["devices"]
     capsys.readouterr()
+    # show reads the learner's own outputs: no β grid (test_return_beta [T, 0] crashed show before), criteria by name
+    assert cli.main(["show", str(tmp_path / fam), "--at", "last:2"]) == 0
+    out = capsys.readouterr().out
+    assert "test_return (curve)" in out and "surrogate" in out and "no values" in out
     meta["device"] = {**meta["device"], "devices": ["TPU_0(not here)"]}  # as if it had run elsewhere
     (tmp_path / fam / "metadata.json").write_text(json.dumps(meta))
     write_manifest(tmp_path / fam)  # an edited folder is refused unless vouched for

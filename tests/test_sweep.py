@@ -237,3 +237,12 @@ def test_a_saved_sweep_loads_back_as_a_sweep_result(tmp_path):
     sel = back.select(alpha=0.1234564, lr=2.0, seed=1)
     assert len(sel) == 1 and sel.metrics["final"][0] == res.select(alpha=0.1234564, lr=2.0, seed=1).metrics["final"][0]
     assert back.metadata["name"] == "r" and back.metadata["versions"]["jax"]
+
+
+def test_progress_says_which_group_compiles_and_restarts_the_bar(capsys):
+    g = grid(alpha=[0.1, 0.2], lr=[1.0, 2.0])
+    res = sweep(toy_run, ToyConfig(), g, seeds=2, split_axes=("alpha",), progress=True, name="toy")
+    err = capsys.readouterr().err
+    assert "toy: compiling group 1/2 (alpha=0.1) ..." in err and "toy: compiling group 2/2 (alpha=0.2) ..." in err
+    assert err.count("compiled in") == 2 and "toy [2/2]" in err  # a fresh bar for the second group
+    assert len(res.timing["calls"]) == 2

@@ -68,7 +68,8 @@ def finite_mdp(
       gamma: discount in [0, 1).
       terminal: optional ``[S]`` bool mask; those rows become absorbing with zero reward.
       p0: optional ``[S]`` start distribution (default: uniform over non-terminal states).
-      dtype: float dtype of the arrays (default: that of ``r``, or jax's default float).
+      dtype: float dtype of the arrays (default: that of ``r`` as JAX holds it: float64 needs
+        ``jax_enable_x64``, otherwise float32; a non-float ``r`` gives JAX's default float).
 
     Raises:
       ValueError: naming the argument, for wrong shapes, rows of ``P`` that do not
@@ -98,8 +99,8 @@ def finite_mdp(
         p0_np = np.asarray(p0, dtype=np.float64)
         _checks.check_shape("p0", p0_np, (S,))
         _checks.check_distribution("p0", p0_np)
-    if dtype is None:
-        dtype = r_np.dtype if np.issubdtype(r_np.dtype, np.floating) else jnp.zeros(()).dtype
+    if dtype is None:  # r's float dtype, as JAX holds it (float64 only with jax_enable_x64): no truncation warning
+        dtype = jax.dtypes.canonicalize_dtype(r_np.dtype if np.issubdtype(r_np.dtype, np.floating) else np.float64)
     # Terminal states: absorbing self-loop with zero reward, so v(terminal) = 0 exactly.
     P_np = np.where(term_np[:, None, None], np.eye(S)[:, None, :], P_np)
     r_np = np.where(term_np[:, None], 0.0, r_np)

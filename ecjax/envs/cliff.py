@@ -85,7 +85,7 @@ def t_cliff_walking(
     cliff_reward: float = -1.0,
     green_reward: float | None = None,
     green_cols: tuple[int, ...] = (1, 2, 3),
-    dtype=np.float64,
+    dtype=None,
 ) -> tuple[FiniteMDP, CliffLayout]:
     """The T-Cliff-Walking MDP and its layout.
 

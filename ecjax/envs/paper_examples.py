@@ -15,7 +15,7 @@ from ecjax.dp.mdp import FiniteMDP, finite_mdp
 from ecjax.dp.sigma import ContinuousActionMDP, continuous_action_mdp
 
 
-def no_monotone_improvement(gamma: float = 0.9, absorbing_rewards: bool = False, dtype=np.float64) -> FiniteMDP:
+def no_monotone_improvement(gamma: float = 0.9, absorbing_rewards: bool = False, dtype=None) -> FiniteMDP:
     """Appendix Fig. "No Monotonous Improvement": states s0, s1, s2 (+ an end state).
 
     s0: a1 -> s1, a2 -> s2, reward 0.  s1: reward 0.8 for either action.
@@ -41,12 +41,12 @@ def no_monotone_improvement(gamma: float = 0.9, absorbing_rewards: bool = False,
     return finite_mdp(P, r, gamma, terminal=terminal, p0=np.eye(S)[0], dtype=dtype)
 
 
-def no_monotone_pi0(dtype=np.float64):
+def no_monotone_pi0(dtype=None):
     """π0 of :func:`no_monotone_improvement`: always a2."""
     return jnp.asarray(np.tile([0.0, 1.0], (4, 1)), dtype)
 
 
-def tight_bias(gamma: float = 0.9, dtype=np.float64) -> FiniteMDP:
+def tight_bias(gamma: float = 0.9, dtype=None) -> FiniteMDP:
     """Appendix Fig. "One State MDP that attains the bound": a0 pays 0, a1 pays 1, both loop.
 
     With uniform π0: v* - v*_α = (α/2)/(1-γ) = α L / (1-γ) (L = 1/2): the bias bound is tight.
@@ -56,7 +56,7 @@ def tight_bias(gamma: float = 0.9, dtype=np.float64) -> FiniteMDP:
     return finite_mdp(P, r, gamma, p0=np.ones(1), dtype=dtype)
 
 
-def tight_sensitivity(gamma: float = 0.9, delta: float = 0.1, dtype=np.float64) -> FiniteMDP:
+def tight_sensitivity(gamma: float = 0.9, delta: float = 0.1, dtype=None) -> FiniteMDP:
     """Appendix Fig. "Two State MDP that attains the bound in Proposition epsOptBound".
 
     s0: a0 loops paying -γδ, a1 goes to s1 paying γδ; s1: a1 loops paying γδ,
@@ -81,7 +81,7 @@ def bimodal_reward(u):
     return 0.5 * (jnp.exp(-((u - 1.0) ** 2)) + jnp.exp(-((u + 1.0) ** 2))) / jnp.sqrt(jnp.pi)
 
 
-def no_improvement_continuous(gamma: float = 0.9, bound: float = 8.0, dtype=jnp.float64) -> ContinuousActionMDP:
+def no_improvement_continuous(gamma: float = 0.9, bound: float = 8.0, dtype=None) -> ContinuousActionMDP:
     """Appendix "No Improvement in Continuous Control": one state, reward :func:`bimodal_reward`.
 
     With σ = 1 the mean σ-optimal action is μ = 0 with (1-γ) v*_σ > 0.23, while acting

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import sys
 import threading
 from typing import Iterator
 
@@ -79,6 +80,7 @@ class Progress:
         self._scale = 0.0
         self._base = 0
         self._cap = 0
+        self._group = ""
 
     # -- trace time --
     def declare(self, steps: int) -> None:
@@ -92,10 +94,28 @@ class Progress:
         """Opens the bar, or re-estimates its total from the agents left (a group may have other step counts)."""
         if self.bar is None:
             unit = "agent-step" if self.steps else "agent"
-            self.bar = self._tqdm(total=self._units(self.n_agents), unit=unit, unit_scale=True, smoothing=0.1,
-                                  mininterval=0.5, desc=self.desc, disable=not self.show)
+            self.bar = self._tqdm(total=self._units(self.n_agents - self.agents_done), unit=unit, unit_scale=True,
+                                  smoothing=0.1, mininterval=0.5, desc=self.desc + self._group, disable=not self.show)
         else:
             self.bar.total = self.bar.n + self._units(self.n_agents - self.agents_done)
+
+    def compiling(self, group: int, groups: int, what: str) -> None:
+        """A group's program is about to compile (tens of seconds, nothing to count): say so on its own
+        line, and end the bar, so that no stale rate or ETA stands while it compiles; the next chunk
+        opens a fresh bar over the agents left."""
+        with self._lock:
+            if self.bar is not None:
+                self.bar.close()
+                self.bar = None
+            self._group = f" [{group + 1}/{groups}]" if groups > 1 else ""
+            self._say(f"{self.desc}: compiling group {group + 1}/{groups}" + (f" ({what})" if what else "") + " ...")
+
+    def compiled(self, seconds: float) -> None:
+        self._say(f"{self.desc}: compiled in {seconds:.1f}s")
+
+    def _say(self, text: str) -> None:
+        if self.show:
+            self._tqdm.write(text, file=sys.stderr)
 
     def start_chunk(self, real: int, width: int, agents_per_callback: int) -> None:
         with self._lock:

@@ -136,6 +136,7 @@ class _Group:
     batched: dict[str, np.ndarray]   # {traced axis: [n, ...]} values, in the field's dtype
     agent_bytes: int                 # one agent's estimated peak (memory.trace)
     outputs: dict[str, jax.ShapeDtypeStruct]  # one agent's flattened metrics
+    label: str                       # its static values, for messages ("num_steps=1000, criterion=2")
 
 
 def _groups(config: Any, rows: _Rows, static_names: list[str], traced_names: list[str], one, bar) -> list[_Group]:
@@ -154,7 +155,9 @@ def _groups(config: Any, rows: _Rows, static_names: list[str], traced_names: lis
                    for n in traced_names}
         with reporting(bar):  # tracing declares the learner's steps to the progress bar
             peak, shapes = memory.trace(one, cfg, {n: v[0] for n, v in batched.items()}, rows.keys[idx[0]])
-        out.append(_Group(idx, cfg, batched, peak, _flatten(shapes, leaf=lambda x: x)))
+        label = ", ".join(f"{n}={fields.label(rows.vals[n][idx[0]])}" for n in static_names
+                          if np.ndim(rows.vals[n][idx[0]]) == 0)
+        out.append(_Group(idx, cfg, batched, peak, _flatten(shapes, leaf=lambda x: x), label))
     return out
 
 
@@ -307,7 +310,7 @@ def sweep(
     metrics = _allocate(groups, N)
     runner = _Runner(one, mesh, store, bar, budget - host, budget, batch_size, chunk_size, pad_to, rows.keys, metrics)
     for gi, group in enumerate(groups):
-        runner.run_group(gi, group)
+        runner.run_group(gi, group, len(groups))
     if bar is not None:
         bar.close()
     return SweepResult(
@@ -347,11 +350,15 @@ class _Runner:
         return chunk, distributed.place((group.config, vals, self.keys[chunk][pad]), self.mesh)
 
     def _compile(self, group: _Group, width: int, bs: int | None):
+        if self.bar is not None:
+            self.bar.compiling(self.gi, self.groups, group.label)
         tc = time.perf_counter()
         with reporting(self.bar):
             fn = jax.jit(_sharded(_batched(self.one, bs), self.mesh))
             compiled = fn.lower(*self._args(group, 0, width)[1]).compile()
         self.compile_s += time.perf_counter() - tc
+        if self.bar is not None:
+            self.bar.compiled(time.perf_counter() - tc)
         return compiled, _xla_bytes(compiled)
 
     def _width(self, gi: int, group: _Group) -> tuple[int, int | None, bool]:
@@ -364,7 +371,8 @@ class _Runner:
                                  self.device_budget, self.budget)
         return width, bs, False
 
-    def run_group(self, gi: int, group: _Group) -> None:
+    def run_group(self, gi: int, group: _Group, groups: int) -> None:
+        self.gi, self.groups = gi, groups
         n = group.rows.size
         width, bs, fixed = self._width(gi, group)
         compiled = xla_bytes = None
