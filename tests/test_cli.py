@@ -205,3 +205,16 @@ def test_show_refuses_a_folder_that_is_not_a_sweep(swept, tmp_path, capsys):
             assert cli.main([cmd, str(d)] + (["--row", "0"] if cmd == "rerun" else [])) == 2
             err = capsys.readouterr().err
             assert "RESULTS_DIR" in err and err.count("\n") == 1, err
+
+
+def test_resume_and_restart_from_the_command_line(tiny, capsys):
+    out, argv = tiny
+    run = argv + ["--name", "res", "--resume", "--chunk-size", "2"]
+    assert cli.main(run) == 0 and "4 of 4 chunks run" in capsys.readouterr().out
+    assert cli.main(run) == 0 and "0 of 4 chunks run" in capsys.readouterr().out  # picked up, not rerun
+    changed = [a if a != "num_steps=1000" else "num_steps=2000" for a in run]
+    assert cli.main(changed) == 2
+    err = capsys.readouterr().err
+    assert "different sweep" in err and "--restart" in err and err.count("\n") == 1
+    assert cli.main(changed + ["--restart"]) == 0 and "4 of 4 chunks run" in capsys.readouterr().out
+    assert load(out / "res").metadata["cli"]["settings"]["num_steps"] == 2000

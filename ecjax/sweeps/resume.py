@@ -72,7 +72,7 @@ class ChunkStore:
                 raise ValueError(
                     f"argument 'resume': {self.path} holds chunks of a different sweep (fingerprint "
                     f"{old['sha'][:12]}, this one {self.sha[:12]}: run, config, grid, seeds, settings "
-                    "or package versions changed); pass restart=True to discard them and start over")
+                    "or package versions changed); pass restart=True (--restart) to discard them and start over")
             for f in self.chunks.glob("*.npz") if writer else ():
                 f.unlink()
             old = None
