@@ -341,36 +341,6 @@ def cmd_show(args) -> int:
     return 0
 
 
-def cmd_plot(args) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    table, meta = _load(args.results)
-    by = _axis_columns(table, meta)
-    curves = [c for c in table.columns if c not in _label_columns(by) and np.asarray(table[c].iloc[0]).ndim == 1]
-    metrics = args.metrics or curves
-    bad = [m for m in metrics if m not in curves]
-    if bad:
-        raise ValueError(f"argument --metrics: {bad} are not curve metrics; curves are {curves}")
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4.5 * len(metrics), 3.4), squeeze=False)
-    for ax, m in zip(axes[0], metrics):
-        for key, sub in (table.groupby(by, sort=False) if by else [((), table)]):
-            y = np.stack([np.asarray(v, float) for v in sub[m]])
-            x = np.asarray(meta.get("step_axes", {}).get(m, np.arange(y.shape[1])))
-            mean = np.nanmean(y, 0)
-            ax.plot(x, mean, label=", ".join(f"{b}={k}" for b, k in zip(by, key if isinstance(key, tuple) else (key,))))
-        ax.set_title(m, fontsize=9)
-        ax.set_xlabel("step")
-    axes[0, 0].legend(fontsize=6)
-    fig.tight_layout()
-    out = Path(args.results) / "plot.png"
-    fig.savefig(out, dpi=110)
-    print(f"-> {out}")
-    return 0
-
-
 def _cell(v: Any, dtype) -> np.ndarray:
     """A table cell (a scalar, or Parquet's nested lists read back as object arrays) as one array."""
     if isinstance(v, np.ndarray) and v.dtype == object:
@@ -468,11 +438,11 @@ def main(argv=None) -> int:
                    "K points, NaN-aware) or an env step")
     c.add_argument("--level", type=float, default=0.9, help="interval level (default 0.9)")
     c.set_defaults(fn=cmd_show)
-    c = sub.add_parser("plot", help="curves per grid point -> RESULTS_DIR/plot.png")
-    c.add_argument("results", metavar="RESULTS_DIR")
-    c.add_argument("--metrics", nargs="+", default=None)
-    c.set_defaults(fn=cmd_plot)
     # report commands: each module below adds its own subcommand (add_parser(sub)).
+    from ecjax.report import figures, html
+
+    figures.add_parser(sub)
+    html.add_parser(sub)
     r = sub.add_parser("rerun", help="re-run one row alone from its metadata and check it matches")
     r.add_argument("results", metavar="RESULTS_DIR")
     r.add_argument("--row", type=int, required=True)
