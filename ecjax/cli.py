@@ -439,6 +439,9 @@ def main(argv=None) -> int:
     c.add_argument("--level", type=float, default=0.9, help="interval level (default 0.9)")
     c.set_defaults(fn=cmd_show)
     # report commands: each module below adds its own subcommand (add_parser(sub)).
+    from ecjax.report import compare
+
+    compare.add_parser(sub)
     from ecjax.report import figures, html
 
     figures.add_parser(sub)
