@@ -17,10 +17,6 @@ import time
 from pathlib import Path
 
 import jax.numpy as jnp
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
@@ -28,6 +24,7 @@ from ecjax import criterion as crit  # noqa: E402
 from ecjax.dp import alpha as al  # noqa: E402
 from ecjax.dp import operators as bm  # noqa: E402
 from ecjax.envs.cliff import t_cliff_walking  # noqa: E402
+from ecjax.report import figures  # noqa: E402
 from ecjax.sweeps import axis, grid, save, sweep  # noqa: E402
 from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
 from ecjax.tabular.qlearning import qlearning_config, train  # noqa: E402
@@ -65,6 +62,21 @@ def band(x, level=0.9):
     return m, h
 
 
+def learning_figure(res, ref: dict, v_star: float):
+    """The paper's two panels (one per α setting) through :mod:`ecjax.report.figures`: each criterion's
+    mixture (solid) and greedy (dashed) value, mean and 90% t-interval over seeds, and the exact references."""
+    fig = figures.curves_figure(
+        res, ["v_mix", "v_greedy"], panels="alpha", hue="criterion", level=0.9, overlay=True,
+        labels={crit.NAMES[c]: v for c, v in LABELS.items()}, metric_labels={"v_mix": "mixture", "v_greedy": "greedy"},
+        xlabel="training steps", ylabel="exact value at the start state", title="T-Cliff-Walking", width=5.6, height=4.2)
+    for ax, lab in zip(fig.ecjax["axes"], [a for a in res.grid.axes if a.name == "alpha"][0].labels):
+        ax.axhline(v_star, color="k", lw=0.8, ls=":", label=r"$v^*(s_0)$")
+        ax.axhline(ref[lab]["v_alpha"], color="k", lw=0.8, label=r"$v^*_\alpha(s_0)$ (mixture optimum)")
+        ax.axhline(ref[lab]["v_greedy"], color="k", lw=0.8, ls="--", label=r"$v^{\pi^*_\alpha}(s_0)$ (its greedy)")
+    figures.legend(fig)
+    return fig
+
+
 def main(argv=None) -> Path:
     args = parse_args(argv)
     t0 = time.perf_counter()
@@ -88,25 +100,14 @@ def main(argv=None) -> Path:
         sol = al.alpha_optimal(mdp, jnp.asarray(m, jnp.float32), pi0)
         ref[lab] = {"v_alpha": float(sol.v[layout.start]), "v_greedy": float(bm.policy_evaluation(mdp, sol.pi)[layout.start])}
 
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.8), sharey=True)
-    colors = {0: "tab:gray", 1: "tab:blue", 2: "tab:orange"}
     final = {}
-    for ax, lab in zip(axes, maps):
+    for lab in maps:
         for c in (0, 1, 2):
             r = res.select(alpha=lab, criterion=c)
-            for key, ls in (("v_mix", "-"), ("v_greedy", "--")):
+            for key in ("v_mix", "v_greedy"):
                 m, h = band(r.metrics[key])
-                ax.plot(steps, m, ls, color=colors[c], label=f"{LABELS[c]}, {'mixture' if key == 'v_mix' else 'greedy'}")
-                ax.fill_between(steps, m - h, m + h, color=colors[c], alpha=0.25)
                 final[f"{lab}/{crit.NAMES[c]}/{key}"] = {"mean": float(m[-1]), "ci90": float(h[-1])}
-        ax.axhline(v_star, color="k", lw=0.8, ls=":", label=r"$v^*(s_0)$")
-        ax.axhline(ref[lab]["v_alpha"], color="k", lw=0.8, label=r"$v^*_\alpha(s_0)$ (mixture optimum)")
-        ax.axhline(ref[lab]["v_greedy"], color="k", lw=0.8, ls="--", label=r"$v^{\pi^*_\alpha}(s_0)$ (its greedy)")
-        ax.set_title(f"T-Cliff-Walking, {lab}")
-        ax.set_xlabel("training steps")
-    axes[0].set_ylabel(r"exact value at the start state (mean, 90% CI)")
-    axes[1].legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
+    fig = learning_figure(res, ref, v_star)
 
     out = save(res, args.name, config=cfg, root=args.out, figure=fig, overwrite=True, extra={
         "experiment": "cliff_learning", "reference": {"v_star": v_star, **ref}, "final": final,

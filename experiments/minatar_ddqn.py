@@ -24,22 +24,19 @@ import argparse
 import time
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
 from ecjax import criterion as crit  # noqa: E402
 from ecjax.deep import ddqn  # noqa: E402
 from ecjax.envs import gym  # noqa: E402
+from ecjax.report import figures  # noqa: E402
 from ecjax.sweeps import grid, save, sweep, zipped  # noqa: E402
 from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
-from ecjax.sweeps.stats import band, ci90  # noqa: E402
+from ecjax.sweeps.stats import ci90  # noqa: E402
 from ecjax.sweeps.store import save_json  # noqa: E402
 
 LABELS = {crit.STANDARD: "DDQN", crit.EXPECTED: "Expected α-DDQN", crit.SURROGATE: "Surrogate α-DDQN"}
-COLORS = {crit.STANDARD: "tab:gray", crit.EXPECTED: "tab:blue", crit.SURROGATE: "tab:orange"}
+NAMED = {crit.NAMES[c]: v for c, v in LABELS.items()}  # legend texts by criterion name (colours: ecjax.report)
 
 
 def parse_args(argv=None):
@@ -77,8 +74,7 @@ def main(argv=None) -> Path:
     root = Path(a.out) / a.name
     steps = np.arange(a.eval_every, a.steps + 1, a.eval_every)
     summary = {"settings": vars(a), "games": {}}
-    fig, axes = plt.subplots(len(a.alphas), len(a.games), figsize=(4.2 * len(a.games), 3.4 * len(a.alphas)),
-                             squeeze=False)
+    fig, axes = figures.subplots(len(a.alphas), len(a.games), width=4.2, height=3.2)
     for gi, game in enumerate(a.games):
         _, params = gym.make(game)
         cfg = ddqn.ddqn_config(
@@ -95,8 +91,8 @@ def main(argv=None) -> Path:
               f"{res.timing['run_s']:.0f}s ({len(res) * a.steps / res.timing['run_s']:.0f} agent-steps/s)", flush=True)
         k = a.final_points
         game_sum = {}
+        draw_game(axes[:, gi], res, game, a.alphas)
         for ai, alpha in enumerate(a.alphas):
-            ax = axes[ai, gi]
             for c in (0, 1, 2):
                 r = res.select(alpha=alpha, criterion=c)
                 train, test = r.metrics["train_return"], r.metrics["test_return"]
@@ -112,32 +108,38 @@ def main(argv=None) -> Path:
                     "episodes_truncated": int(r.metrics["episodes_truncated"].sum()),
                 }
                 game_sum[f"alpha={alpha}/{crit.NAMES[c]}"] = entry
-                for key, ls in (("test_return", "-"), ("train_return", "--")):
-                    m, h = band(r.metrics[key])
-                    ax.plot(steps, m, ls, color=COLORS[c], label=f"{LABELS[c]} {'test' if ls == '-' else 'train'}")
-                    ax.fill_between(steps, m - h, m + h, color=COLORS[c], alpha=0.2)
-            ax.set_title(f"{game}, α = {alpha}", fontsize=9)
-            ax.set_xlabel("env steps")
-        axes[0, 0].set_ylabel("score (mean, 90% CI)")
         summary["games"][game] = {"final": game_sum, "timing": res.timing}
-        gfig, gax = plt.subplots(figsize=(5, 3.5))
-        for c in (0, 1, 2):
-            m, h = band(res.select(alpha=a.alphas[0], criterion=c).metrics["test_return"])
-            gax.plot(steps, m, color=COLORS[c], label=LABELS[c])
-            gax.fill_between(steps, m - h, m + h, color=COLORS[c], alpha=0.2)
-        gax.set_title(f"{game}, α = {a.alphas[0]}: test score (ε = 0.001)", fontsize=9)
-        gax.legend(fontsize=7)
+        gfig = game_figure(res, game, a.alphas[0])
         save(res, game, config=cfg, root=root, figure=gfig, overwrite=True,
              extra={"experiment": "minatar_ddqn", "game": game, "final": game_sum})
-        plt.close(gfig)
-    axes[0, -1].legend(fontsize=6, loc="upper left")
-    fig.tight_layout()
+    axes[0, 0].set_ylabel("score")
+    figures.legend(fig)
+    fig.suptitle("MinAtar: mean and 90% t-interval over seeds", fontsize=10)
     summary["script_wall_s"] = time.perf_counter() - t0
     save_json(summary, root / "summary.json")
     fig.savefig(root / "figure.png", dpi=120)
     print_table(summary, a.alphas)
     print(f"results written to {root}/ in {summary['script_wall_s']:.0f}s")
     return root
+
+
+def draw_game(column, res, game: str, alphas) -> None:
+    """One game's column of the study figure (:mod:`ecjax.report.figures`): per α, each criterion's test
+    (solid) and train (dashed) score, mean and 90% t-interval over seeds."""
+    for ax, alpha in zip(column, alphas):
+        r = res.select(alpha=alpha)
+        n = []
+        for key, ls, part in (("test_return", "-", " test"), ("train_return", "--", " train")):
+            n += figures.draw_curves(ax, r, key, hue="criterion", level=0.9, linestyle=ls, labels=NAMED, suffix=part)
+        ax.set_title(f"{game}, α = {alpha} · n = {min(n)} seeds", fontsize=9)
+        ax.set_xlabel("env steps", fontsize=9)
+
+
+def game_figure(res, game: str, alpha: float):
+    """A game's own figure: the test score (ε = 0.001) at ``alpha`` per criterion."""
+    return figures.curves_figure(res.select(alpha=alpha), ["test_return"], hue="criterion", level=0.9, labels=NAMED,
+                                 xlabel="env steps", ylabel="test score (ε = 0.001)", title=f"{game}, α = {alpha}",
+                                 width=4.6, height=3.2)
 
 
 def print_table(summary, alphas):

@@ -41,12 +41,15 @@ import numpy as np  # noqa: E402
 
 from ecjax import criterion as crit  # noqa: E402
 from ecjax.envs import control  # noqa: E402
+from ecjax.report import figures  # noqa: E402
 from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
 from ecjax.sweeps.stats import band, ci90  # noqa: E402
 from ecjax.sweeps.store import save_json  # noqa: E402
 
 LABELS = {crit.STANDARD: "DDPG", crit.EXPECTED: "Expected σ-DDPG", crit.SURROGATE: "Surrogate σ-DDPG"}
-COLORS = {crit.STANDARD: "tab:gray", crit.EXPECTED: "tab:blue", crit.SURROGATE: "tab:orange"}
+COLORS = {c: figures.CRITERION_COLORS[n] for c, n in enumerate(crit.NAMES)}  # one colour per criterion
+NAMED = {crit.NAMES[c]: v for c, v in LABELS.items()}  # legend texts by criterion name
+PARTS = {"train_return": "train return", "test_return": "test return (deterministic μ)"}
 # Per-env defaults sized to the CPU: (env steps per agent, eval_every, eval envs per noise level)
 DEFAULTS = {"inverted_pendulum": (30_000, 3_000, 4), "halfcheetah": (150_000, 10_000, 2),
             "hopper": (100_000, 10_000, 2), "walker2d": (100_000, 10_000, 2), "ant": (100_000, 10_000, 2),
@@ -135,12 +138,11 @@ def run_env(a, env: str) -> dict:
     print(f"{env} ({backend}): {len(res)} agents × {steps} steps: compile {res.timing['compile_s']:.0f}s, run "
           f"{res.timing['run_s']:.0f}s ({rate:.0f} agent-steps/s)", flush=True)
     final, bands = summarize(res.to_frame(), sigmas, a.final_points)
-    fig = env_figure(env, x, bands)
+    fig = env_figure(env, res)
     wall = time.perf_counter() - t0
     save(res, env, config=cfg, root=Path(a.out) / a.name, figure=fig, overwrite=True,
          extra={"experiment": "mujoco_ddpg", "env": env, "backend": backend, "final": final, "env_wall_s": wall,
                 "agent_steps_per_s": rate, "final_points": a.final_points})
-    plt.close(fig)
     return {"env": env, "backend": backend, "steps": steps, "eval_every": every, "agents": len(res), "sigmas": sigmas,
             "final": final, "bands": bands, "x": x.tolist(), "timing": res.timing, "agent_steps_per_s": rate,
             "wall_s": wall}
@@ -196,17 +198,12 @@ def summarize(frame, sigmas, k: int):
     return final, bands
 
 
-def env_figure(env, x, bands):
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
-    for c in (0, 1, 2):
-        for ax, key in zip(axes, ("train_return", "test_return")):
-            m, h = (np.asarray(v) for v in bands[f"sigma={TABLE_SIGMA:g}/{crit.NAMES[c]}"][key])
-            ax.plot(x, m, color=COLORS[c], label=LABELS[c])
-            ax.fill_between(x, m - h, m + h, color=COLORS[c], alpha=0.2)
-            ax.set_title(f"{env}, σ = {TABLE_SIGMA}: {'train' if key == 'train_return' else 'test'} return", fontsize=9)
-            ax.set_xlabel("env steps")
-    axes[0].legend(fontsize=7)
-    return fig
+def env_figure(env, res):
+    """An env's own figure (:mod:`ecjax.report.figures`): train and test return at the table's σ per
+    criterion, mean and 90% t-interval over seeds."""
+    return figures.curves_figure(res.select(sigma=TABLE_SIGMA), ["train_return", "test_return"], hue="criterion",
+                                 level=0.9, labels=NAMED, metric_labels=PARTS, xlabel="env steps",
+                                 title=f"{env}, σ = {TABLE_SIGMA}", width=4.2, height=3.0)
 
 
 def main(argv=None) -> Path:
@@ -229,7 +226,7 @@ def main(argv=None) -> Path:
     summary = {"settings": vars(a), "envs": {e: {k: v for k, v in r.items() if k != "bands"} for e, r in by_env.items()},
                "script_wall_s": time.perf_counter() - t0}
     save_json(summary, root / "summary.json")
-    figure(by_env, root / "figure.png")
+    figure(by_env, root)
     for e in a.envs:
         if e in a.grid_envs and len(by_env[e]["sigmas"]) > 1:
             tradeoff_figure(by_env[e], root / "tradeoff.png")
@@ -246,23 +243,25 @@ def _pin_next(counter) -> None:
     _pin(i)
 
 
-def figure(by_env: dict, path: Path) -> None:
-    fig, axes = plt.subplots(2, len(by_env), figsize=(4.5 * len(by_env), 6.4), squeeze=False)
+def figure(by_env: dict, root: Path, path: Path | None = None) -> None:
+    """The study figure, from the envs' saved folders (:mod:`ecjax.report.figures`): per env, train and test
+    return at the table's σ per criterion, mean and 90% t-interval over seeds; -> ``root/figure.png``."""
+    from ecjax.sweeps import load
+
+    fig, axes = figures.subplots(2, len(by_env), width=4.5, height=3.0)
     for j, (env, r) in enumerate(by_env.items()):
-        x = np.asarray(r["x"])
+        res = load(root / env).select(sigma=TABLE_SIGMA)
         for i, key in enumerate(("train_return", "test_return")):
             ax = axes[i, j]
-            for c in (0, 1, 2):
-                m, h = (np.asarray(v) for v in r["bands"][f"sigma={TABLE_SIGMA:g}/{crit.NAMES[c]}"][key])
-                ax.plot(x, m, color=COLORS[c], label=LABELS[c])
-                ax.fill_between(x, m - h, m + h, color=COLORS[c], alpha=0.2)
-            ax.set_title(f"{env} ({r['backend']}), σ = {TABLE_SIGMA}: {'train' if i == 0 else 'test'}", fontsize=9)
-            ax.set_xlabel("env steps")
-    axes[0, 0].set_ylabel("return (mean, 90% CI)")
-    axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+            n = figures.draw_curves(ax, res, key, hue="criterion", level=0.9, labels=NAMED)
+            ax.set_title(f"{env} ({r['backend']}), σ = {TABLE_SIGMA}: {'train' if i == 0 else 'test'} · "
+                         f"n = {min(n)} seeds", fontsize=9)
+            ax.set_xlabel("env steps", fontsize=9)
+    axes[0, 0].set_ylabel("return", fontsize=9)
+    axes[1, 0].set_ylabel("return", fontsize=9)
+    figures.legend(fig)
+    fig.suptitle("σ-DDPG: mean and 90% t-interval over seeds", fontsize=10)
+    fig.savefig(path or root / "figure.png", dpi=120)
 
 
 def tradeoff_figure(r: dict, path: Path) -> None:

@@ -347,6 +347,24 @@ def legend(fig, **kwargs):
     return fig.legend(list(seen.values()), list(seen), **opts)
 
 
+def subplots(nrows: int, ncols: int, width: float = 4.2, height: float = 2.9, **kwargs):
+    """``(fig, axes [nrows, ncols])``: a blank panel grid in the module's style (constrained layout, room for
+    the outside legend), for figures that combine several results (one column per game, ...)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width * ncols + 2.4, height * nrows + 0.7), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False, **kwargs)
+    for ax in axes.flat:
+        style(ax)
+    return fig, axes
+
+
+def style(ax) -> None:
+    """The module's look for one panel: small ticks, a light grid."""
+    ax.tick_params(labelsize=8)
+    ax.grid(True, lw=0.3, alpha=0.5)
+
+
 def _seeds_text(counts: list[int]) -> str:
     lo, hi = min(counts), max(counts)
     return f"n = {lo} seed{'s' if hi != 1 else ''}" if lo == hi else f"n = {lo}–{hi} seeds"
@@ -456,11 +474,11 @@ def curves_figure(result, metrics: Sequence[str] | None = None, panels: str | Se
             ax.set_title(f"{ptitle + ' · ' if ptitle else ''}{_seeds_text(counts)}", fontsize=9)
             if c == 0:
                 ax.set_ylabel(ylabel or name, fontsize=9)
-        below = [p for p in place if p[0] == (r + 1, c)]
-        if wrap or not below or below[0][3] != i or r == nrows - 1:
-            ax.set_xlabel(xlabel or xlabel_of(result, group[0].metric), fontsize=9)
-        ax.tick_params(labelsize=8)
-        ax.grid(True, lw=0.3, alpha=0.5)
+        xl = xlabel or xlabel_of(result, group[0].metric)
+        below = [p for p in place if p[0] == (r + 1, c)]  # the panel underneath says it, if it is the same
+        if not below or (xlabel or xlabel_of(result, below[0][1][0].metric)) != xl:
+            ax.set_xlabel(xl, fontsize=9)
+        style(ax)
         titles.append(ptitle)
         panels_of.append(ax)
     head = title if title is not None else (result.name or "sweep")
