@@ -158,6 +158,10 @@ def test_probability_of_improvement_is_rliables(folders):
     rng = np.random.default_rng(3)
     x, y = rng.integers(0, 4, (7, 3)).astype(float), rng.integers(0, 4, (5, 3)).astype(float)  # ties included
     assert stats.probability_of_improvement(x, y) == pytest.approx(rl_metrics.probability_of_improvement(x, y))
+    for _ in range(20):  # other run counts on either side, many ties, one run
+        a = rng.integers(0, 3, (rng.integers(1, 9), 2)).astype(float)
+        b = rng.integers(0, 3, (rng.integers(1, 9), 2)).astype(float)
+        assert stats.probability_of_improvement(a, b) == pytest.approx(rl_metrics.probability_of_improvement(a, b))
     assert stats.probability_of_improvement(x, x) == 0.5
     # bootstrapped by rliable with the same seed, both give the same interval
     cis = []

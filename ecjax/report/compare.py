@@ -108,17 +108,21 @@ def _load_all(paths: list[str]):
 
 
 # ------------------------------------------------------------------------------------------ command
-def _num(v: float) -> str:
-    """Three significant digits, never in exponent notation (a return of 3456.7 is 3457)."""
-    if not np.isfinite(v):
-        return str(v)
-    if abs(v) >= 1000:
-        return f"{v:.0f}"
-    return np.format_float_positional(v, precision=3, unique=False, fractional=False, trim="k").rstrip(".")
+def _decimals(*vs: float) -> int:
+    """Decimals giving three significant digits to the largest of ``vs`` (none past the point above 100)."""
+    big = max((abs(v) for v in vs if np.isfinite(v)), default=0.0)
+    return 2 if big == 0 else int(max(0, 2 - np.floor(np.log10(big))))
+
+
+def _num(v: float, d: int | None = None) -> str:
+    """``v`` with ``d`` decimals (default: three significant digits), never in exponent notation."""
+    return str(v) if not np.isfinite(v) else f"{v:.{_decimals(v) if d is None else d}f}"
 
 
 def _ci(v: float, lo: float, hi: float) -> str:
-    return f"{_num(v)} [{_num(lo)}, {_num(hi)}]"
+    """``v [lo, hi]``, all three with the same decimals."""
+    d = _decimals(v, lo, hi)
+    return f"{_num(v, d)} [{_num(lo, d)}, {_num(hi, d)}]"
 
 
 def _tag(mode: str, metric: str, baseline: str) -> str:

@@ -231,7 +231,7 @@ def _display(r: SweepResult, name: str) -> list[str]:
     ax = next(a for a in r.grid.axes if a.name == name)
     idx = r.axis_index[name]
     if ax.labels is not None:
-        text = list(ax.labels)
+        text = [l[len(name) + 1:] if l.startswith(f"{name}=") else l for l in ax.labels]  # "alpha=0.3" -> "0.3"
     elif ax.is_scalar:
         text = [f"{v:g}" if isinstance(v, float) else str(v) for v in ax.values.tolist()]
     else:
@@ -504,9 +504,16 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
     The number rliable's ``metrics.probability_of_improvement`` gives (the tests check it, and that
     bootstrapping either gives the same intervals), computed for all pairs at once: rliable calls
     ``scipy.stats.mannwhitneyu`` per task, about 0.4 ms each, so 2000 resamples of 4 tasks take
-    3 s per method, this 0.1 s."""
-    d = x[:, None, :] - y[None, :, :]
-    return float(np.mean((d > 0).mean((0, 1)) + 0.5 * (d == 0).mean((0, 1))))
+    3 s per method, this 0.1 s.  Pairs are counted by sorting (``O((n + m) log m)`` per task), so
+    thousands of runs cost milliseconds, not an ``n x m`` array."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    p = np.empty(x.shape[1])
+    for t in range(x.shape[1]):
+        ys = np.sort(y[:, t])
+        below = np.searchsorted(ys, x[:, t], "left")     # runs of y under each run of x
+        upto = np.searchsorted(ys, x[:, t], "right")     # ... and those equal to it
+        p[t] = (below.sum() + 0.5 * (upto - below).sum()) / (x.shape[0] * y.shape[0])
+    return float(p.mean())
 
 
 def default_taus(scores: Mapping[str, np.ndarray], n: int = 51) -> np.ndarray:
