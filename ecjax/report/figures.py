@@ -122,7 +122,7 @@ def hue_colors(result, hue: str | None) -> Hue:
         return Hue(hue, labels, [CRITERION_COLORS[n] for n in names])
     if len(labels) <= len(OKABE_ITO):
         return Hue(hue, labels, list(OKABE_ITO[: len(labels)]))
-    if ax.is_scalar and ax.values.dtype.kind in "fiu":
+    if ax.is_scalar and ax.values.dtype.kind in "fiu" and (ax.labels is None or _numeric(ax.labels)):
         from matplotlib import colormaps
         from matplotlib.colors import Normalize
 
@@ -132,6 +132,15 @@ def hue_colors(result, hue: str | None) -> Hue:
     raise ValueError(f"argument 'hue': axis '{hue}' has {len(labels)} values, more than the {len(OKABE_ITO)} "
                      "colours that stay distinguishable (and it is not numeric, for a colour scale); choose "
                      "another hue axis, or fewer values")
+
+
+def _numeric(labels) -> bool:
+    """Whether labels are numbers written out (a command-line α = 0.3): an ordered axis, not categories."""
+    try:
+        [float(l) for l in labels]
+    except ValueError:
+        return False
+    return True
 
 
 # ------------------------------------------------------------------------------------------ intervals
