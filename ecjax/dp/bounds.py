@@ -78,25 +78,60 @@ def sigma_lipschitz_constant(L_r, L_p, r_max, gamma):
     return (1.0 - gamma) * L_r + gamma * L_p * r_max
 
 
-def sigma_bias_bound(L_r, L_p, r_max, gamma, sigma):
-    """``√(2/π) 𝓛 ‖σ‖₁ / (1-γ)²`` (Proposition "gaussian bias", the constant of its proof)."""
+def sigma_bias_bound(L_r, L_p, r_max, gamma, sigma, as_printed: bool = False):
+    """``√(2/π) 𝓛 ‖σ‖₁ / (1-γ)²`` (Proposition "gaussian bias", the constant of its proof).
+
+    ``as_printed=True`` gives the theorem's printed ``𝓛 ‖σ‖₁ / (2 (1-γ)²)``, which one
+    state with r(a) = 1 - |a| violates (its bias is the proved bound exactly).
+    """
     _check(gamma=gamma, sigma=sigma)
     calL = sigma_lipschitz_constant(L_r, L_p, r_max, gamma)
-    return jnp.sqrt(2.0 / jnp.pi) * calL * jnp.sum(jnp.abs(jnp.atleast_1d(sigma))) / (1.0 - gamma) ** 2
+    c = 0.5 if as_printed else jnp.sqrt(2.0 / jnp.pi)
+    return c * calL * jnp.sum(jnp.abs(jnp.atleast_1d(sigma))) / (1.0 - gamma) ** 2
+
+
+def _weighted_distance(mu_star, mu_hat, sigma):
+    """``[S]`` ‖μ* - μ̂‖_{σ⁻²} per state; a dimension with σ = 0 counts ∞ where the means differ, 0 where not."""
+    diff = jnp.abs(mu_star - mu_hat)
+    sig = jnp.broadcast_to(jnp.asarray(sigma, diff.dtype), diff.shape)
+    ratio = jnp.where(diff == 0, 0.0, diff / jnp.where(sig > 0, sig, 1.0))
+    ratio = jnp.where((sig > 0) | (diff == 0), ratio, jnp.inf)
+    return jnp.sqrt(jnp.sum(ratio ** 2, axis=-1))
 
 
 def sigma_sensitivity_bound(gamma, delta, mu_star, mu_hat, sigma, as_printed: bool = False):
     """``γ δ min{‖μ* - μ̂‖_{σ⁻²}, 2} / (1-γ)`` with the worst state's weighted distance.
 
     Args:
-      mu_star, mu_hat: ``[S, d]`` means; sigma: scalar or ``[d]`` (> 0).
+      mu_star, mu_hat: ``[S, d]`` means; sigma: scalar or ``[d]`` (>= 0; σ = 0 gives
+        Bertsekas' ``2 γ δ / (1-γ)`` wherever the means differ, and 0 where they agree).
       as_printed: use the theorem's printed ``min{½ ‖μ* - μ̂‖_{σ⁻²}, 2}`` (see module doc).
     """
-    _check(gamma=gamma, delta=delta)
-    _checks.check_range("sigma", sigma, 0.0, np.inf, lo_open=True)
-    w = jnp.sqrt(jnp.sum(((mu_star - mu_hat) / sigma) ** 2, axis=-1))
+    _check(gamma=gamma, delta=delta, sigma=sigma)
+    w = _weighted_distance(mu_star, mu_hat, sigma)
     scale = 0.5 if as_printed else 1.0
     return gamma * delta * jnp.minimum(scale * jnp.max(w), 2.0) / (1.0 - gamma)
+
+
+def gaussian_l1_distance(mu_star, mu_hat, sigma):
+    """``[S]`` exact ‖N(μ*(s), diag σ²) - N(μ̂(s), diag σ²)‖₁ = 2 (2 Φ(D/2) - 1), D = ‖μ* - μ̂‖_{σ⁻²}.
+
+    Two Gaussians of one covariance differ only along μ* - μ̂, so the distance is the 1-D
+    one at Mahalanobis distance D.  Projecting both onto the action box can only shrink it.
+    """
+    D = _weighted_distance(mu_star, mu_hat, sigma)
+    return 2.0 * jax.scipy.special.erf(D / (2.0 * jnp.sqrt(2.0)))
+
+
+def sigma_sensitivity_bound_tv(gamma, delta, mu_star, mu_hat, sigma):
+    """``γ δ max_s ‖π_{μ*,σ} - π_{μ̂,σ}‖₁ / (1-γ)``: the generalised Bertsekas bound itself.
+
+    The step the proof takes before Pinsker's inequality, with the exact distance of
+    :func:`gaussian_l1_distance`; at most :func:`sigma_sensitivity_bound`, and attained
+    by the two-state example with threshold actions.
+    """
+    _check(gamma=gamma, delta=delta, sigma=sigma)
+    return gamma * delta * jnp.max(gaussian_l1_distance(mu_star, mu_hat, sigma)) / (1.0 - gamma)
 
 
 def empirical_action_lipschitz(cmdp, actions: np.ndarray) -> tuple[float, float]:

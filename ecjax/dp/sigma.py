@@ -12,7 +12,10 @@ as the appendix defines the extended MDP).  The surrogate ``M_σ`` has
 computed here by quadrature, per dimension: Gauss-Legendre nodes on the part
 of ``[a-kσ, a+kσ]`` inside the box weighted by the Gaussian density, plus two
 atoms on the box faces carrying the exact out-of-box mass Φ((low-a)/σ) and
-1-Φ((high-a)/σ).  Restricting the means to a grid of actions makes ``M_σ`` a
+1-Φ((high-a)/σ).  Where r or P has a kink or a jump in the action (a cliff's
+edge, a tent interpolation, |a|), Gauss-Legendre converges only polynomially
+across it; ``breakpoints`` names those action values and the quadrature splits
+its interval there, so that each piece is smooth.  Restricting the means to a grid of actions makes ``M_σ`` a
 :class:`FiniteMDP` that the exact engine solves; its optimal policy is the mean
 σ-optimal policy μ*_σ on that grid.  σ is a traced leaf (vmappable); σ=0 gives
 back the plain MDP on the grid.
@@ -44,6 +47,8 @@ class ContinuousActionMDP:
       gamma: discount in [0, 1).
       terminal: ``[S]`` bool mask of absorbing zero-reward states.
       p0: ``[S]`` start distribution.
+      breakpoints: per dimension, a sorted tuple of action values where r or P may be
+        non-smooth in that coordinate (for every state); ``()`` where there are none.
     """
 
     reward: Callable = struct.field(pytree_node=False)
@@ -54,6 +59,7 @@ class ContinuousActionMDP:
     gamma: jax.Array = None
     terminal: jax.Array = None
     p0: jax.Array = None
+    breakpoints: tuple = struct.field(pytree_node=False, default=())
 
     @property
     def action_dim(self) -> int:
@@ -70,8 +76,12 @@ def continuous_action_mdp(
     terminal: Any | None = None,
     p0: Any | None = None,
     dtype: Any = None,
+    breakpoints: Any = None,
 ) -> ContinuousActionMDP:
-    """Builds and validates a :class:`ContinuousActionMDP` (see its attributes)."""
+    """Builds and validates a :class:`ContinuousActionMDP` (see its attributes).
+
+    ``breakpoints``: one sequence of action values for every dimension, or one per dimension.
+    """
     low_np = np.atleast_1d(np.asarray(low, dtype=np.float64))
     high_np = np.atleast_1d(np.asarray(high, dtype=np.float64))
     if low_np.shape != high_np.shape or low_np.ndim != 1:
@@ -85,6 +95,7 @@ def continuous_action_mdp(
     _checks.check_shape("p0", p0_np, (num_states,))
     _checks.check_distribution("p0", p0_np)
     dtype = dtype or jnp.zeros(()).dtype
+    bps = _breakpoints(breakpoints, low_np.shape[0])
     return ContinuousActionMDP(
         reward=reward,
         transition=transition,
@@ -94,7 +105,28 @@ def continuous_action_mdp(
         gamma=jnp.asarray(gamma, dtype),
         terminal=jnp.asarray(term),
         p0=jnp.asarray(p0_np, dtype),
+        breakpoints=bps,
     )
+
+
+def _breakpoints(breakpoints: Any, d: int) -> tuple:
+    """``()`` or ``d`` sorted tuples of finite floats (one sequence given for all dimensions is repeated)."""
+    if breakpoints is None:
+        return ()
+    items = list(breakpoints)
+    if len(items) == 0:
+        return ()
+    nested = all(np.ndim(b) == 1 or isinstance(b, (list, tuple)) for b in items)
+    per_dim = items if nested else [items] * d
+    if len(per_dim) != d:
+        raise ValueError(f"argument 'breakpoints' must be one sequence, or one per action dimension ({d}); got {len(per_dim)}")
+    out = []
+    for b in per_dim:
+        arr = np.asarray(b, np.float64).ravel()
+        if not np.isfinite(arr).all():
+            raise ValueError("argument 'breakpoints' must hold finite action values")
+        out.append(tuple(float(x) for x in np.unique(arr)))
+    return tuple(out)
 
 
 def action_grid(low: Any, high: Any, num: int | tuple[int, ...]) -> np.ndarray:
@@ -116,12 +148,14 @@ def _norm_cdf(x):
 
 
 def gaussian_box_quadrature_1d(
-    a: jax.Array, sigma: jax.Array, low: jax.Array, high: jax.Array, num_nodes: int = 48, width: float = 8.0
+    a: jax.Array, sigma: jax.Array, low: jax.Array, high: jax.Array, num_nodes: int = 48, width: float = 8.0,
+    breakpoints: tuple = (),
 ) -> tuple[jax.Array, jax.Array]:
     """Nodes and weights for ``E[f(clip(a + n, low, high))]``, ``n ~ N(0, σ²)``, 1-D.
 
-    Returns ``(nodes [num_nodes + 3], weights [num_nodes + 3])``: Legendre nodes on
-    ``[max(low, a-width·σ), min(high, a+width·σ)]`` with Gaussian-density weights,
+    Returns ``(nodes [K], weights [K])``, ``K = (len(breakpoints) + 1) num_nodes + 3``: Legendre
+    nodes on each piece of ``[max(low, a-width·σ), min(high, a+width·σ)]`` cut at the
+    ``breakpoints`` (a static tuple; an empty piece gets zero weight), with Gaussian-density weights,
     the atom at ``low`` (mass Φ((low-a)/σ)), the atom at ``high``
     (mass 1-Φ((high-a)/σ)) and the point ``a`` itself (weight 1 iff σ = 0).
     The weights sum to one (normalised to absorb the truncation beyond ``width``·σ).
@@ -136,35 +170,41 @@ def gaussian_box_quadrature_1d(
     s = jnp.where(pos, sigma, 1.0)
     lo = jnp.clip(a - width * s, low, high)
     hi = jnp.clip(a + width * s, low, high)
-    half = 0.5 * (hi - lo)
-    nodes = lo + half * (x + 1.0)
+    cuts = [jnp.clip(jnp.asarray(b, dtype), lo, hi) for b in breakpoints]
+    edges = jnp.stack([lo, *cuts, hi])
+    half = 0.5 * (edges[1:] - edges[:-1])                                   # [pieces]
+    nodes = (edges[:-1, None] + half[:, None] * (x[None, :] + 1.0)).ravel()
     dens = jnp.exp(-0.5 * ((nodes - a) / s) ** 2) / (s * jnp.sqrt(2.0 * jnp.pi).astype(dtype))
-    w_in = w * half * dens
+    w_in = (w[None, :] * half[:, None]).ravel() * dens
     m_low = _norm_cdf((low - a) / s)
     m_high = 1.0 - _norm_cdf((high - a) / s)
     weights = jnp.concatenate([w_in, m_low[None], m_high[None], jnp.zeros((1,), dtype)])
     weights = weights / jnp.sum(weights)
-    delta = jnp.zeros(num_nodes + 3, dtype).at[-1].set(1.0)
+    delta = jnp.zeros(nodes.shape[0] + 3, dtype).at[-1].set(1.0)
     weights = jnp.where(pos, weights, delta)
     nodes = jnp.concatenate([nodes, low[None], high[None], jnp.clip(a, low, high)[None]])
     return nodes, weights
 
 
 def gaussian_box_quadrature(
-    a: jax.Array, sigma: jax.Array, low: jax.Array, high: jax.Array, num_nodes: int = 48, width: float = 8.0
+    a: jax.Array, sigma: jax.Array, low: jax.Array, high: jax.Array, num_nodes: int = 48, width: float = 8.0,
+    breakpoints: tuple = (),
 ) -> tuple[jax.Array, jax.Array]:
     """Tensor-product quadrature for ``d`` independent dimensions.
 
     Args:
       a: ``[d]`` mean action; sigma: ``[d]`` (or scalar) noise std; low, high: ``[d]``.
+      breakpoints: ``()`` or one static tuple per dimension (see :func:`gaussian_box_quadrature_1d`).
     Returns:
-      ``(nodes [K, d], weights [K])`` with ``K = (num_nodes + 3) ** d``.
+      ``(nodes [K, d], weights [K])`` with ``K`` the product of the per-dimension counts
+      (``(num_nodes + 3) ** d`` without breakpoints).
     """
     d = a.shape[-1]
     sigma = jnp.broadcast_to(jnp.asarray(sigma, a.dtype), (d,))
-    per_dim = [gaussian_box_quadrature_1d(a[i], sigma[i], low[i], high[i], num_nodes, width) for i in range(d)]
-    n = num_nodes + 3
-    idx = np.array(list(itertools.product(range(n), repeat=d)))  # [K, d], static
+    bps = breakpoints if breakpoints else ((),) * d
+    per_dim = [gaussian_box_quadrature_1d(a[i], sigma[i], low[i], high[i], num_nodes, width, bps[i]) for i in range(d)]
+    sizes = [p[0].shape[0] for p in per_dim]
+    idx = np.array(list(itertools.product(*[range(n) for n in sizes])))  # [K, d], static
     nodes = jnp.stack([per_dim[i][0][idx[:, i]] for i in range(d)], axis=-1)
     weights = jnp.prod(jnp.stack([per_dim[i][1][idx[:, i]] for i in range(d)], axis=-1), axis=-1)
     return nodes, weights
@@ -172,7 +212,7 @@ def gaussian_box_quadrature(
 
 def _expect(cmdp: ContinuousActionMDP, s: jax.Array, a: jax.Array, sigma: jax.Array, num_nodes: int):
     """(r_σ(s,a), P_σ(·|s,a)) for one state and one mean action."""
-    nodes, weights = gaussian_box_quadrature(a, sigma, cmdp.low, cmdp.high, num_nodes)
+    nodes, weights = gaussian_box_quadrature(a, sigma, cmdp.low, cmdp.high, num_nodes, breakpoints=cmdp.breakpoints)
     r = jax.vmap(lambda u: cmdp.reward(s, u))(nodes)
     p = jax.vmap(lambda u: cmdp.transition(s, u))(nodes)
     return weights @ r, weights @ p
