@@ -184,61 +184,11 @@ def cmd_compare(args) -> int:
         for r in [head] + rows:
             print("  ".join(str(c).ljust(w) for c, w in zip(r, width)).rstrip())
     if args.figure:
-        out = _figure(Path(args.figure), scores, tables, baseline, _tag(mode, scores.metric, baseline), reps=reps,
-                      seed=seed, level=level)
+        from ecjax.report import figures
+
+        fig = figures.aggregate_figure(scores, tables, baseline, _tag(mode, scores.metric, baseline), reps=reps,
+                                       seed=seed, level=level)
+        Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
+        out = figures.write_bytes(figures.png_bytes(fig), Path(args.figure))
         print(f"\n-> {out}")
     return 0
-
-
-# ------------------------------------------------------------------------------------------- figure
-def _figure(path: Path, scores, tables, baseline: str, tag: str, *, reps: int, seed: int, level: float) -> Path:
-    """Per setting (a row): IQM and mean intervals per method, and the performance profiles."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ecjax.report import stats
-
-    methods = list(dict.fromkeys(m for s in scores.settings.values() for m in s))
-    colours = {m: plt.get_cmap("tab10")(i % 10) for i, m in enumerate(methods)}
-    n = len(tables)
-    fig, axes = plt.subplots(n, 3, figsize=(13, 2.2 + 0.35 * len(methods) + 2.0 * (n - 1)), squeeze=False,
-                             gridspec_kw={"width_ratios": [1, 1, 1.4]})
-    pct = f"{level * 100:g}%"
-    for row, (setting, (s, agg, _)) in enumerate(tables.items()):
-        runs, tasks = next(iter(s.values())).shape
-        for col, stat in enumerate(("iqm", "mean")):
-            ax = axes[row, col]
-            for y, m in enumerate(agg.index):
-                a = agg.loc[m]
-                ax.hlines(y, a[f"{stat}_lo"], a[f"{stat}_hi"], color=colours[m], lw=6, alpha=0.6)
-                ax.plot(a[stat], y, "|", color="black", ms=14, mew=2)
-            ax.set_yticks(range(len(agg.index)), list(agg.index))
-            ax.set_ylim(-0.7, len(agg.index) - 0.3)
-            ax.invert_yaxis()
-            ax.set_title(f"{'IQM' if stat == 'iqm' else 'mean'} [{pct} CI]: {setting}", fontsize=8)
-            ax.grid(axis="x", alpha=0.3)
-        taus, prof, cis = stats.profiles(s, reps=reps, seed=seed, level=level)
-        ax = axes[row, 2]
-        for m in s:
-            ax.plot(taus, prof[m], color=colours[m], label=m, lw=1.6)
-            ax.fill_between(taus, cis[m][0], cis[m][1], color=colours[m], alpha=0.2, lw=0)
-        ax.set_ylim(-0.02, 1.02)
-        ax.set_ylabel("fraction of runs > τ", fontsize=8)
-        ax.set_title(f"performance profile: {setting}", fontsize=8)
-        ax.text(1.03, 0.0, f"{runs} runs x {tasks} task(s)\nper method", transform=ax.transAxes, ha="left",
-                va="bottom", fontsize=7)  # outside the data, beside the legend
-        ax.grid(alpha=0.3)
-        if row == 0:
-            ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False,
-                      title=f"{scores.by} (baseline {baseline})", title_fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel(tag if ax is not axes[-1, 2] else f"τ ({tag})", fontsize=8)
-    fig.suptitle(f"{scores.metric} at {scores.at}, {len(scores.tasks)} task(s): {', '.join(scores.tasks)}\n"
-                 f"scale: {scores.scale}; {pct} CIs, stratified bootstrap, {reps} resamples", fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return path

@@ -117,11 +117,9 @@ def hue_colors(result, hue: str | None) -> Hue:
         return Hue(None, [""], ["#000000"])
     labels = value_labels(result, hue)
     ax = _axis(result, hue)
-    names = [criterion_name(l) for l in labels]
-    if all(n is not None for n in names):
-        return Hue(hue, labels, [CRITERION_COLORS[n] for n in names])
-    if len(labels) <= len(OKABE_ITO):
-        return Hue(hue, labels, list(OKABE_ITO[: len(labels)]))
+    fixed = label_colors(labels, strict=False)
+    if fixed is not None:
+        return Hue(hue, labels, fixed)
     if ax.is_scalar and ax.values.dtype.kind in "fiu" and (ax.labels is None or _numeric(ax.labels)):
         from matplotlib import colormaps
         from matplotlib.colors import Normalize
@@ -132,6 +130,62 @@ def hue_colors(result, hue: str | None) -> Hue:
     raise ValueError(f"argument 'hue': axis '{hue}' has {len(labels)} values, more than the {len(OKABE_ITO)} "
                      "colours that stay distinguishable (and it is not numeric, for a colour scale); choose "
                      "another hue axis, or fewer values")
+
+
+def label_colors(labels: Sequence[str], strict: bool = True) -> list[Any] | None:
+    """Colours for categories: fixed per criterion name, else Okabe-Ito for up to 8 labels.  More
+    labels: a ``ValueError`` (``strict``) or None (the caller may use a scale); colours never cycle."""
+    names = [criterion_name(l) for l in labels]
+    if labels and all(n is not None for n in names):
+        return [CRITERION_COLORS[n] for n in names]
+    if len(labels) <= len(OKABE_ITO):
+        return list(OKABE_ITO[: len(labels)])
+    if strict:
+        raise ValueError(f"{len(labels)} methods are more than the {len(OKABE_ITO)} colours that stay "
+                         "distinguishable; compare fewer at a time")
+    return None
+
+
+def aggregate_figure(scores, tables, baseline: str, tag: str, *, reps: int, seed: int, level: float):
+    """``ecjax compare``'s figure: per setting (a row), the IQM and mean intervals of each method and its
+    performance profile with CI bands, in the module's style (criteria in their colours, legend outside).
+
+    ``tables``: ``{setting: (scores {method: [runs, tasks]}, aggregate frame, improvement frame)}`` as
+    :func:`ecjax.report.compare.cmd_compare` builds them.
+    """
+    from ecjax.report import stats
+
+    methods = list(dict.fromkeys(m for s in scores.settings.values() for m in s))
+    colours = dict(zip(methods, label_colors(methods)))
+    n = len(tables)
+    fig, axes = subplots(n, 3, width=3.9, height=1.5 + 0.3 * len(methods), gridspec_kw={"width_ratios": [1, 1, 1.4]})
+    pct = f"{level * 100:g}%"
+    for row, (setting, (s, agg, _)) in enumerate(tables.items()):
+        runs, tasks = next(iter(s.values())).shape
+        for col, stat in enumerate(("iqm", "mean")):
+            ax = axes[row, col]
+            for y, m in enumerate(agg.index):
+                a = agg.loc[m]
+                ax.hlines(y, a[f"{stat}_lo"], a[f"{stat}_hi"], color=colours[m], lw=6, alpha=0.6)
+                ax.plot(a[stat], y, "|", color="black", ms=14, mew=2)
+            ax.set_yticks(range(len(agg.index)), list(agg.index))
+            ax.set_ylim(-0.7, len(agg.index) - 0.3)
+            ax.invert_yaxis()
+            ax.set_title(f"{'IQM' if stat == 'iqm' else 'mean'} [{pct} CI]: {setting}", fontsize=8)
+        taus, prof, cis = stats.profiles(s, reps=reps, seed=seed, level=level)
+        ax = axes[row, 2]
+        for m in s:
+            ax.plot(taus, prof[m], color=colours[m], label=m, lw=1.6)
+            ax.fill_between(taus, cis[m][0], cis[m][1], color=colours[m], alpha=0.2, lw=0)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel("fraction of runs > τ", fontsize=8)
+        ax.set_title(f"performance profile: {setting} ({runs} runs x {tasks} task(s) per method)", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel(tag if ax is not axes[-1, 2] else f"τ ({tag})", fontsize=8)
+    legend(fig, title=f"{scores.by} (baseline {baseline})", title_fontsize=8)
+    fig.suptitle(f"{scores.metric} at {scores.at}, {len(scores.tasks)} task(s): {', '.join(scores.tasks)}\n"
+                 f"scale: {scores.scale}; {pct} CIs, stratified bootstrap, {reps} resamples", fontsize=9)
+    return fig
 
 
 def _numeric(labels) -> bool:
