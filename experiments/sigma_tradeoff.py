@@ -31,14 +31,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ecjax.dp import bounds  # noqa: E402
-from ecjax.dp import operators as bm  # noqa: E402
 from ecjax.dp import sigma as sg  # noqa: E402
 from ecjax.dp.sigma_tradeoff import (  # noqa: E402
     SigmaTradeoffConfig,
     abs_reward_one_state,
     cliff_walk_1d,
     measure_sigma_tradeoff,
-    threshold_two_state_surrogate,
+    threshold_gap,
 )
 from ecjax.sweeps import grid, save, sweep  # noqa: E402
 from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
@@ -97,13 +96,7 @@ def printed_bound_examples() -> dict:
             "bound_printed": float(bounds.sigma_bias_bound(c["L_r"], c["L_p"], c["r_max"], gamma, sigma, as_printed=True))}
 
     delta, m, sig, eps = 0.1, 0.5, 1.0, 1e-6
-    msig, mu_grid = threshold_two_state_surrogate(gamma, delta, m, sig)
-    sol = bm.solve(msig)
-    mu_star = mu_grid[np.asarray(jnp.argmax(sol.pi, -1))]
-    v_hat = sol.v + delta * (1 + eps) * jnp.array([1.0, -1.0])
-    pi_hat = bm.greedy_policy(bm.q_backup(msig, v_hat))
-    mu_hat = mu_grid[np.asarray(jnp.argmax(pi_hat, -1))]
-    gap = float(jnp.max(jnp.abs(sol.v - bm.policy_evaluation(msig, pi_hat))))
+    _, mu_star, mu_hat, gap = threshold_gap(gamma, delta, m, sig, eps)
     d = delta * (1 + eps)
     sens = {"mdp": "two states, a > 0 acts as a1, a <= 0 as a0, a in [-m, m]", "gamma": gamma, "delta": delta,
             "epsilon": eps, "m_over_sigma": m / sig, "mu_star": mu_star[:, 0].tolist(), "mu_hat": mu_hat[:, 0].tolist(),

@@ -51,22 +51,13 @@ def test_bias_example_violates_the_printed_constant_and_attains_the_proved_one(s
 
 # --- The sensitivity: the printed ½ is not Pinsker's -------------------------------------
 
-def _threshold_gap(gamma, delta, m, sigma, eps):
-    msig, means = st.threshold_two_state_surrogate(gamma, delta, m, sigma)
-    sol = bm.solve(msig)
-    mu_star = means[np.asarray(jnp.argmax(sol.pi, -1))]
-    v_hat = sol.v + delta * (1 + eps) * jnp.array([1.0, -1.0])
-    pi_hat = bm.greedy_policy(bm.q_backup(msig, v_hat))
-    mu_hat = means[np.asarray(jnp.argmax(pi_hat, -1))]
-    gap = float(jnp.max(jnp.abs(sol.v - bm.policy_evaluation(msig, pi_hat))))
-    return sol, mu_star, mu_hat, gap
 
 
 @pytest.mark.parametrize("m_over_sigma, printed_fails", [(0.1, True), (0.5, True), (2.0, False)])
 def test_sensitivity_example_violates_the_printed_bound_and_attains_the_exact_distance_one(m_over_sigma, printed_fails):
     gamma, delta, sigma, eps = 0.9, 0.1, 1.0, 1e-6
     m = m_over_sigma * sigma
-    sol, mu_star, mu_hat, gap = _threshold_gap(gamma, delta, m, sigma, eps)
+    sol, mu_star, mu_hat, gap = st.threshold_gap(gamma, delta, m, sigma, eps)
     np.testing.assert_array_equal(mu_star[:, 0], [m, m])
     np.testing.assert_array_equal(mu_hat[:, 0], [-m, -m])
     np.testing.assert_allclose(sol.v, gamma * delta * (2 * norm.cdf(m / sigma) - 1) / (1 - gamma), rtol=1e-12)

@@ -289,3 +289,20 @@ def threshold_two_state_surrogate(gamma: float, delta: float, half_width: float,
     r = np.tile(gd * (2.0 * p - 1.0), (2, 1))
     P = np.tile(np.stack([1.0 - p, p], axis=-1), (2, 1, 1))
     return finite_mdp(P, r, gamma, p0=np.array([1.0, 0.0]), dtype=dtype), means[:, None]
+
+
+def threshold_gap(gamma: float, delta: float, half_width: float, sigma: float, eps: float = 1e-6):
+    """The two-state example's sensitivity gap: ``v̂ = v*_σ + δ(1+ε)(+1, -1)``, ``μ̂`` greedy on it.
+
+    Returns ``(solution of M_σ, μ* [2, 1], μ̂ [2, 1], gap ‖v*_σ - v^{π_{μ̂,σ}}‖)``; the gap is what the
+    printed sensitivity constant must bound (and does not, for ``half_width / sigma`` small).
+    """
+    msig, means = threshold_two_state_surrogate(gamma, delta, half_width, sigma)
+    sol = bm.solve(msig)
+    mu_star = means[np.asarray(jnp.argmax(sol.pi, -1))]
+    v_hat = sol.v + delta * (1 + eps) * jnp.array([1.0, -1.0], sol.v.dtype)
+    pi_hat = bm.greedy_policy(bm.q_backup(msig, v_hat))
+    mu_hat = means[np.asarray(jnp.argmax(pi_hat, -1))]
+    gap = float(jnp.max(jnp.abs(sol.v - bm.policy_evaluation(msig, pi_hat))))
+    return sol, mu_star, mu_hat, gap
+
