@@ -1,4 +1,5 @@
-"""σ-DDPG: targets by hand, what the buffer stores, σ = 0, convergence on tiny tasks, time limits, bad input."""
+"""σ-DDPG: targets by hand, what the buffer stores, σ = 0, convergence on tiny tasks, time limits, bad input;
+the update schedule, the L2 convention, the update order and the OU draws' conditionals (the reference's settings)."""
 
 import jax
 import jax.numpy as jnp
@@ -24,6 +25,8 @@ def filled_state(cfg, key):
     data = {"obs": jax.random.normal(k[0], (n, O)), "action": jax.random.uniform(k[1], (n, d), minval=-1, maxval=1),
             "reward": jax.random.normal(k[2], (n,)), "next_obs": jax.random.normal(k[3], (n, O)),
             "terminated": jnp.arange(n) % 4 == 0, "noise": 0.3 * jax.random.normal(k[4], (n, d))}
+    if cfg.noise == "ou":  # the previous noise N_{t-1}, stored under OU only
+        data["prev_noise"] = 0.3 * jax.random.normal(jax.random.fold_in(k[4], 1), (n, d))
     obs_stats = ddpg.stats_update(ts.obs_stats, data["obs"])
     # targets different from the online nets, so a wrong network choice would show
     actor_net, critic_net = ddpg.networks(cfg)
@@ -220,6 +223,10 @@ def test_brax_task_steps_inside_the_learner():
         (dict(eval_every=333), "argument 'eval_every'"),
         (dict(d1=0), "argument 'd1'"),
         (dict(test_sigmas=[0.1, -0.2]), "argument 'test_sigmas'"),
+        (dict(updates_per_train=0), "argument 'updates_per_train'"),
+        (dict(updates_per_train=2.5), "argument 'updates_per_train'"),
+        (dict(l2_convention="l1"), "argument 'l2_convention'"),
+        (dict(update_order="actor_first"), "argument 'update_order'"),
     ],
 )
 def test_bad_input_is_refused_before_compiling(kw, match):
@@ -231,6 +238,122 @@ def test_bad_input_is_refused_before_compiling(kw, match):
 def test_a_bad_grid_value_is_refused_by_the_sweep_before_compiling():
     with pytest.raises(ValueError, match="argument 'sigma'"):
         sweep(ddpg.train, bandit_cfg(), grid(sigma=[0.1, -1.0]), seeds=1)
+
+
+def n_updates(opt_state) -> int:
+    return int(opt_state[0].count)  # Adam's step count: one per gradient step
+
+
+def test_the_schedule_does_exactly_updates_per_train_updates_after_each_train_every_acting_steps():
+    f = jax.jit(ddpg.train_state)
+    # The reference's schedule: 50 updates after each 100 env steps. 1,000 steps, updates from the 3rd unit on:
+    # 8 bursts of 50 = 400 updates, 0.5 per env step once learning has started.
+    cfg = ddpg.ddpg_config("linear_quadratic", num_steps=1_000, eval_every=500, learning_starts=300,
+                           buffer_size=1_000, max_episode_steps=5, eval_steps=5, eval_envs=1, train_every=100,
+                           updates_per_train=50, reset_every=20)
+    ts, out = f(cfg, jax.random.key(0))
+    assert n_updates(ts.critic_opt) == n_updates(ts.actor_opt) == 400
+    assert int(ts.buffer.size) == 1_000 and np.isfinite(np.asarray(out["critic_loss"])).all()
+    # Reset states are still refreshed every reset_every = 20 acting steps inside a unit of 100: the 200 episodes
+    # of 5 steps start from about 50 distinct states (refreshed once per unit, as before: at most 11).
+    starts = np.asarray(ts.buffer.data["obs"])[::5, 0]
+    assert len(np.unique(starts)) >= 45, starts
+    # 2 envs × 50 acting steps = 100 env steps per unit, 50 updates each, from the first unit on: 10 × 50
+    ts, _ = f(bandit_cfg(train_every=50, num_envs=2, updates_per_train=50, learning_starts=100), jax.random.key(0))
+    assert n_updates(ts.critic_opt) == 500
+    # the default: one update per env step once the buffer holds learning_starts = 100 transitions
+    ts, _ = f(bandit_cfg(), jax.random.key(0))
+    assert n_updates(ts.critic_opt) == 1_000 - 100 + 1
+
+
+@pytest.mark.parametrize("convention, scale", [("sum", 1.0), ("tf", 0.5)])
+def test_the_critic_l2_term_under_each_convention(convention, scale):
+    # Every kernel 0.5 (the output layer's 7: excluded), every other parameter 3 (biases, layer norms: excluded).
+    cfg = bandit_cfg(critic_l2=0.01, l2_convention=convention)
+    ts, data = filled_state(cfg, jax.random.key(0))
+    params = jax.tree_util.tree_map_with_path(
+        lambda path, w: jnp.full_like(w, (7.0 if "out" in jax.tree_util.keystr(path) else 0.5)
+                                      if "kernel" in jax.tree_util.keystr(path) else 3.0), ts.critic)
+    O, d, (h1, h2) = cfg.obs_size, cfg.action_size, cfg.hidden
+    sum_w2 = 0.25 * (O * h1 + (h1 + d) * h2)             # the two hidden kernels: [O, h1] and [h1 + d, h2]
+    assert float(ddpg.l2_penalty(params)) == pytest.approx(sum_w2)
+    assert float(ddpg.l2_term(cfg, params)) == pytest.approx(0.01 * scale * sum_w2, rel=1e-6)
+    y = jnp.asarray(data["reward"])
+    loss = ddpg.critic_loss(cfg, params, ts.obs_stats, data, y)[0]
+    mse = ddpg.critic_loss(cfg.replace(critic_l2=jnp.asarray(0.0, jnp.float32)), params, ts.obs_stats, data, y)[0]
+    assert float(loss - mse) == pytest.approx(0.01 * scale * sum_w2, rel=1e-5)
+
+
+@pytest.mark.parametrize("order", ["critic_first", "simultaneous"])
+def test_the_actor_gradient_goes_through_the_critic_the_update_order_names(order):
+    # A large critic step, so that the critic before and after it give clearly different actor gradients.
+    cfg = bandit_cfg(critic_lr=0.1, update_order=order)
+    ts, data = filled_state(cfg, jax.random.key(4))
+    learn = jax.jit(ddpg.learn)
+    new, _ = learn(cfg, ts, data, jax.random.key(1), jax.random.key(2))
+    # The critic's step is the same in both orders
+    other = cfg.replace(update_order="simultaneous" if order == "critic_first" else "critic_first")
+    for a, b in zip(jax.tree.leaves(new.critic),
+                    jax.tree.leaves(learn(other, ts, data, jax.random.key(1), jax.random.key(2))[0].critic)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+    grad_through = jax.jit(lambda critic: jax.grad(
+        lambda a: -ddpg.actor_objective(cfg, a, critic, ts.obs_stats, data, jax.random.key(2)))(ts.actor))
+    pre, post = grad_through(ts.critic), grad_through(new.critic)
+    want, not_want = (post, pre) if order == "critic_first" else (pre, post)
+    # Adam's first moment after its first step is (1 - β1) g: the gradient the actor's step used
+    used = jax.tree.map(lambda m: m / 0.1, new.actor_opt[0].mu)
+    gap = max(float(jnp.max(jnp.abs(w - n))) for w, n in zip(jax.tree.leaves(want), jax.tree.leaves(not_want)))
+    scale = max(float(jnp.max(jnp.abs(w))) for w in jax.tree.leaves(want))
+    assert gap > 0.05 * scale  # the two orders differ here
+    for u, w in zip(jax.tree.leaves(used), jax.tree.leaves(want)):
+        np.testing.assert_allclose(np.asarray(u), np.asarray(w), rtol=1e-4, atol=1e-6 * scale)
+
+
+def test_ou_draws_are_conditioned_on_the_noise_each_state_was_acted_with():
+    # Under OU the executed N_t was drawn given N_{t-1}: the actor's D2 draws at s_t follow N_t | N_{t-1}
+    # = N((1 - θ dt) N_{t-1}, σ² dt), from the stored previous noise; the target's D1 draws at s_{t+1}
+    # follow N_{t+1} | N_t = N((1 - θ dt) N_t, σ² dt), from the stored noise.
+    D, B = 4_000, 8
+    cfg = bandit_cfg(sigma=0.3, noise="ou", ou_theta=0.5, ou_dt=0.1, criterion="expected", d1=D, d2=D)
+    prev = jnp.stack([jnp.linspace(-0.8, 0.8, B), jnp.linspace(0.5, -0.5, B)], -1)
+    batch = {"obs": jnp.ones((B, 1)), "noise": -prev + 0.2, "prev_noise": prev}
+    sd = 0.3 * np.sqrt(0.1)
+    for draws, given in ((ddpg.actor_noise(cfg, batch, jax.random.key(0)), batch["prev_noise"]),
+                         (ddpg.target_noise(cfg, batch, jax.random.key(1)), batch["noise"])):
+        draws = np.asarray(draws)
+        assert draws.shape == (D, B, 2)
+        np.testing.assert_allclose(draws.mean(0), 0.95 * np.asarray(given), atol=5 * sd / np.sqrt(D))
+        np.testing.assert_allclose(draws.std(0), sd, rtol=0.1)
+    # The actor's objective averages Q over exactly those draws
+    ts = ddpg.init(cfg, jax.random.key(3))
+    actor_net, critic_net = ddpg.networks(cfg)
+    key = jax.random.key(5)
+    n = ddpg.actor_noise(cfg, batch, key)
+    mu = actor_net.apply(ts.actor, ddpg.normalize(ts.obs_stats, batch["obs"]))
+    s = ddpg.normalize(ts.obs_stats, batch["obs"])
+    want = jnp.mean(critic_net.apply(ts.critic, s, jnp.clip(mu + n, -1, 1)))
+    got = ddpg.actor_objective(cfg, ts.actor, ts.critic, ts.obs_stats, batch, key)
+    np.testing.assert_allclose(float(got), float(want), rtol=1e-6)
+    # and by hand, from the closed form with the same standard normals
+    eps = jax.random.normal(key, (D, B, 2))
+    np.testing.assert_allclose(np.asarray(n), np.asarray(prev - 0.5 * prev * 0.1 + 0.3 * np.sqrt(0.1) * eps),
+                               rtol=1e-5, atol=1e-6)
+
+
+def test_ou_transitions_store_the_previous_noise_zero_at_an_episode_start():
+    cfg = ddpg.ddpg_config("linear_quadratic", num_steps=200, eval_every=100, learning_starts=50, buffer_size=200,
+                           batch_size=32, max_episode_steps=5, eval_steps=5, eval_envs=1, noise="ou", sigma=0.3,
+                           ou_dt=0.5)
+    run = jax.jit(lambda ts, keys: jax.lax.scan(lambda ts, k: (ddpg.act(cfg, ts, k)[0], None), ts, keys)[0])
+    ts = run(ddpg.init(cfg, jax.random.key(0)), jax.random.split(jax.random.key(1), 12))
+    d = jax.tree.map(np.asarray, ts.buffer.data)
+    n, prev = d["noise"][:12, 0], d["prev_noise"][:12, 0]
+    first = np.arange(12) % 5 == 0
+    np.testing.assert_array_equal(prev[first], 0.0)
+    np.testing.assert_array_equal(prev[~first], n[np.flatnonzero(~first) - 1])
+    assert np.abs(n).min() > 0
+    # Gaussian noise stores no previous noise
+    assert "prev_noise" not in ddpg.init(bandit_cfg(), jax.random.key(0)).buffer.data
 
 
 @pytest.mark.slow

@@ -4,7 +4,8 @@ Read top to bottom: the config, the networks, the noise, one acting step (the
 boxes' first lines), one update (the critic target, the critic loss, the actor
 gradient, the soft target update), the evaluation, and ``train``: one ``lax.scan``
 over evaluation blocks, each a scan over units of ``train_every`` acting steps
-followed by one gradient step.
+followed by a burst of ``updates_per_train`` gradient steps (1 and 1 by default, the boxes'
+schedule; the reference code's is 100 and 50).
 
 The three learners differ only where :mod:`ecjax.criterion` says, with α = 1
 (every action is perturbed):
@@ -15,6 +16,14 @@ The three learners differ only where :mod:`ecjax.criterion` says, with α = 1
   ``Q'(s', clip(μ'(s') + n_j))`` over D1 noise draws;
 * the actor's objective, the same way: ``Q(s, μ(s))``, or for Expected the mean of
   ``Q(s, clip(μ(s) + n_j))`` over D2 draws (a reparameterised gradient through the clip).
+
+Where ecjax's defaults and the authors' reference code (their OpenAI Baselines fork) differ, a static
+setting selects the reference's: ``train_every=100, updates_per_train=50`` (its 50 updates after each
+100 rollout steps), ``l2_convention="tf"`` (TensorFlow's ``l2_regularizer``: λΣw²/2, not λΣw²) and
+``update_order="simultaneous"`` (both gradients from the pre-update critic).  Under OU noise the
+buffer also stores the previous noise ``N_{t-1}``, so that the actor's D2 draws at ``s_t`` follow
+``N_t | N_{t-1}``, the law the executed noise was drawn from (the target's D1 draws at ``s_{t+1}``
+follow ``N_{t+1} | N_t``, from the stored ``N_t``).
 """
 
 from __future__ import annotations
@@ -36,6 +45,12 @@ from ecjax.envs import control
 
 
 # --------------------------------------------------------------------------------------------- config
+# The critic's weight decay is critic_l2 · scale · Σw²: "sum" (ecjax), "tf" (TensorFlow's l2_regularizer, the reference).
+L2_SCALE = {"sum": 1.0, "tf": 0.5}
+# Which critic the actor's gradient goes through: the one just updated, or the one before the update (the reference).
+UPDATE_ORDERS = ("critic_first", "simultaneous")
+
+
 @struct.dataclass
 class DDPGConfig:
     """One σ-DDPG agent.
@@ -47,8 +62,15 @@ class DDPGConfig:
 
     Static: the env, ``noise`` (``"gaussian"`` or ``"ou"``), ``hidden`` and ``layer_norm``,
     ``num_steps`` (env steps per agent, all its envs together), ``num_envs``, ``buffer_size``,
-    ``batch_size``, ``learning_starts``, ``train_every`` (acting steps per gradient step),
-    ``d1``/``d2`` (Expected's noise draws for the target and the actor), ``max_episode_steps``
+    ``batch_size``, ``learning_starts``, ``train_every`` (acting steps per unit, all envs stepping
+    together) and ``updates_per_train`` (gradient steps in the burst after each unit's acting steps:
+    ``updates_per_train / (train_every · num_envs)`` updates per env step; the reference's 50 per 100
+    env steps is ``train_every=100, updates_per_train=50`` with one env), ``l2_convention`` (the
+    critic's weight decay: ``"sum"``, ``critic_l2 · Σw²``, ecjax's default; ``"tf"``, ``critic_l2 · Σw²/2``,
+    the reference's TensorFlow ``l2_regularizer``), ``update_order`` (``"critic_first"``, ecjax's
+    default: the critic steps, then the actor's gradient goes through the critic just updated;
+    ``"simultaneous"``, the reference's: both gradients from the critic before the update, then both
+    applied), ``d1``/``d2`` (Expected's noise draws for the target and the actor), ``max_episode_steps``
     (the time limit: a truncation, bootstrapped through), ``eval_every``, ``eval_envs`` and
     ``eval_steps``, ``reset_every`` (acting steps between refreshes of the reset states) and
     ``random_warmup`` (uniform chosen actions before learning starts, see :func:`act`).
@@ -75,6 +97,9 @@ class DDPGConfig:
     batch_size: int = struct.field(pytree_node=False, default=64)
     learning_starts: int = struct.field(pytree_node=False, default=1_000)
     train_every: int = struct.field(pytree_node=False, default=1)
+    updates_per_train: int = struct.field(pytree_node=False, default=1)
+    l2_convention: str = struct.field(pytree_node=False, default="sum")
+    update_order: str = struct.field(pytree_node=False, default="critic_first")
     d1: int = struct.field(pytree_node=False, default=10)
     d2: int = struct.field(pytree_node=False, default=10)
     max_episode_steps: int = struct.field(pytree_node=False, default=1_000)
@@ -117,7 +142,12 @@ class DDPGConfig:
             _checks.check_range("test_sigmas", self.test_sigmas, 0.0, np.inf)
         if self.noise not in ("gaussian", "ou"):
             raise ValueError(f"argument 'noise' must be 'gaussian' or 'ou'; got {self.noise!r}")
-        for name in ("d1", "d2", "max_episode_steps", "eval_envs", "eval_steps", "reset_every"):
+        if self.l2_convention not in L2_SCALE:
+            raise ValueError(f"argument 'l2_convention' must be one of {list(L2_SCALE)}; got {self.l2_convention!r}")
+        if self.update_order not in UPDATE_ORDERS:
+            raise ValueError(f"argument 'update_order' must be one of {list(UPDATE_ORDERS)}; "
+                             f"got {self.update_order!r}")
+        for name in ("d1", "d2", "max_episode_steps", "eval_envs", "eval_steps", "reset_every", "updates_per_train"):
             _checks.check_positive_int(name, getattr(self, name))
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"argument 'hidden' must be a non-empty tuple of positive widths; got {self.hidden!r}")
@@ -219,10 +249,17 @@ def networks(cfg: DDPGConfig) -> tuple[Actor, Critic]:
 
 
 def l2_penalty(critic_params) -> jax.Array:
-    """Σ‖W‖² over the critic's kernels, the output layer's excepted (DDPG's critic weight decay)."""
+    """Σ‖W‖² over the critic's kernels, the output layer's excepted (DDPG's critic weight decay; the loss
+    weighs it by :func:`l2_term`)."""
     flat = jax.tree_util.tree_flatten_with_path(critic_params)[0]
     return sum(jnp.sum(w**2) for path, w in flat
                if "kernel" in jax.tree_util.keystr(path) and "out" not in jax.tree_util.keystr(path))
+
+
+def l2_term(cfg: DDPGConfig, critic_params) -> jax.Array:
+    """The critic loss' weight decay: ``critic_l2 · Σw²`` (``l2_convention="sum"``) or ``critic_l2 · Σw²/2``
+    (``"tf"``, TensorFlow's ``l2_regularizer(critic_l2)`` as the reference code uses it)."""
+    return cfg.critic_l2 * L2_SCALE[cfg.l2_convention] * l2_penalty(critic_params)
 
 
 # --------------------------------------------------------------------------------- observation scaling
@@ -284,7 +321,7 @@ class TrainState:
     env_state: Any         # [E] task states
     t_episode: jax.Array   # [E] steps into the episode
     ep_return: jax.Array   # [E] undiscounted return of the episode in progress
-    noise: jax.Array       # [E, d] the last exploration noise (the OU process' state)
+    noise: jax.Array       # [E, d] the last exploration noise (the OU process' state; 0 at an episode's start)
     reset_pool: Any        # [E] fresh reset states, refreshed every reset_every acting steps
 
 
@@ -314,6 +351,8 @@ def init(cfg: DDPGConfig, key) -> TrainState:
     example = {"obs": jnp.zeros(O, jnp.float32), "action": jnp.zeros(d, jnp.float32),
                "reward": jnp.zeros((), jnp.float32), "next_obs": jnp.zeros(O, jnp.float32),
                "terminated": jnp.zeros((), bool), "noise": jnp.zeros(d, jnp.float32)}
+    if cfg.noise == "ou":  # N_{t-1}, which N_t was drawn given: the actor's D2 draws need it (see actor_noise)
+        example["prev_noise"] = jnp.zeros(d, jnp.float32)
     E = cfg.num_envs
     return TrainState(actor=actor, critic=critic, actor_target=actor, critic_target=critic,
                       actor_opt=opt_a.init(actor), critic_opt=opt_c.init(critic), obs_stats=stats_init(O),
@@ -359,9 +398,11 @@ def act(cfg: DDPGConfig, ts: TrainState, key, warmup=False):
     a_env = perturb(a_chosen, n)
     # r_t, s_{t+1} <- ACT(a_env)
     nxt, t, terminated, truncated = _step_envs(cfg, ts.env_state, ts.t_episode, a_env)
-    # Store (s_t, a, r_t, s_{t+1}, N_t): a = a_env (DDPG, Expected) or a_chosen (Surrogate)
+    # Store (s_t, a, r_t, s_{t+1}, N_t): a = a_env (DDPG, Expected) or a_chosen (Surrogate); under OU also N_{t-1}
     transition = {"obs": obs, "action": crit.stored_action(cfg.criterion, a_chosen, a_env), "reward": nxt.reward,
                   "next_obs": nxt.obs, "terminated": terminated, "noise": n}
+    if cfg.noise == "ou":
+        transition["prev_noise"] = ts.noise
     buffer = replay.add(ts.buffer, transition)
     done = terminated | truncated
     score = ts.ep_return + nxt.reward
@@ -382,6 +423,20 @@ def _noise_average(cfg: DDPGConfig, q_draws, q_at_mean):
     return jnp.where(cfg.sigma > 0, jnp.mean(q_draws, axis=0), q_at_mean)
 
 
+def target_noise(cfg: DDPGConfig, batch, key) -> jax.Array:
+    """Expected's D1 noise terms for the target at ``s'_i = s_{t+1}``: the next noise ``N_{t+1}`` given the
+    stored ``N_t`` (under OU; i.i.d. N(0, σ²) under Gaussian noise).  ``[D1, batch, d]``."""
+    return noise_step(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d1, *batch["noise"].shape)))
+
+
+def actor_noise(cfg: DDPGConfig, batch, key) -> jax.Array:
+    """Expected's D2 noise terms for the actor at ``s_i = s_t``: the law the executed ``N_t`` was drawn from,
+    ``N_t`` given the stored previous noise ``N_{t-1}`` (``batch["prev_noise"]``, under OU; i.i.d. N(0, σ²) under
+    Gaussian noise, which stores no previous noise).  ``[D2, batch, d]``."""
+    prev = batch["prev_noise"] if cfg.noise == "ou" else batch["noise"]  # Gaussian: only the shape is used
+    return noise_step(cfg, key, jnp.broadcast_to(prev, (cfg.d2, *prev.shape)))
+
+
 def critic_targets(cfg: DDPGConfig, ts: TrainState, batch, key) -> jax.Array:
     """``y_i = r_i + γ(1 - terminated_i) v_i`` with the criterion's next-state value ``v_i``. ``[batch]``."""
     actor_net, critic_net = networks(cfg)
@@ -390,7 +445,7 @@ def critic_targets(cfg: DDPGConfig, ts: TrainState, batch, key) -> jax.Array:
     v_greedy = critic_net.apply(ts.critic_target, s2, mu2)                  # Q'(s'_i, μ'(s'_i))
     # Expected: D1 noise terms n_j given N_i, and the mean of Q'(s'_i, clip(μ'(s'_i) + n_j))
     def v_draws():
-        n = noise_step(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d1, *batch["noise"].shape)))
+        n = target_noise(cfg, batch, key)
         return _noise_average(cfg, critic_net.apply(ts.critic_target, s2, perturb(mu2, n)), v_greedy)
 
     v_explore = crit.explore_value_if_expected(cfg.criterion, v_draws, v_greedy)
@@ -399,21 +454,23 @@ def critic_targets(cfg: DDPGConfig, ts: TrainState, batch, key) -> jax.Array:
 
 
 def critic_loss(cfg: DDPGConfig, critic, obs_stats, batch, y):
-    """``L = mean_i (y_i - Q(s_i, a_i | θ))² + critic_l2 · Σ‖W‖²``; returns ``(L, mean Q)``."""
+    """``L = mean_i (y_i - Q(s_i, a_i | θ))² + critic_l2 · Σ‖W‖²`` (``· ½`` under ``l2_convention="tf"``, see
+    :func:`l2_term`); returns ``(L, mean Q)``."""
     _, critic_net = networks(cfg)
     q = critic_net.apply(critic, normalize(obs_stats, batch["obs"]), batch["action"])
-    return jnp.mean((y - q) ** 2) + cfg.critic_l2 * l2_penalty(critic), jnp.mean(q)
+    return jnp.mean((y - q) ** 2) + l2_term(cfg, critic), jnp.mean(q)
 
 
 def actor_objective(cfg: DDPGConfig, actor, critic, obs_stats, batch, key):
     """The actor ascends ``mean_i Q(s_i, μ(s_i))`` (DDPG, Surrogate) or ``mean_i mean_j Q(s_i, clip(μ(s_i)+n_j))``
-    (Expected, D2 draws given N_i): the reparameterised gradient ∇_a Q at the perturbed actions times ∇_φ μ."""
+    (Expected, D2 draws of :func:`actor_noise`: under OU, N_t given the stored N_{t-1}): the reparameterised
+    gradient ∇_a Q at the perturbed actions times ∇_φ μ."""
     actor_net, critic_net = networks(cfg)
     s = normalize(obs_stats, batch["obs"])
     mu = actor_net.apply(actor, s)
     q_greedy = critic_net.apply(critic, s, mu)
     def q_draws():
-        n = noise_step(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d2, *batch["noise"].shape)))
+        n = actor_noise(cfg, batch, key)
         return _noise_average(cfg, critic_net.apply(critic, s, perturb(mu, n)), q_greedy)
 
     q_explore = crit.explore_value_if_expected(cfg.criterion, q_draws, q_greedy)
@@ -428,15 +485,23 @@ def update(cfg: DDPGConfig, ts: TrainState, key):
 
 def learn(cfg: DDPGConfig, ts: TrainState, batch, k_target, k_actor):
     """The boxes' update on ``batch`` (``[batch_size, ...]`` leaves): critic, then actor, then targets.
-    ``k_target`` draws Expected's D1 target noises, ``k_actor`` its D2 actor noises."""
+    ``k_target`` draws Expected's D1 target noises, ``k_actor`` its D2 actor noises.
+
+    The actor's gradient goes through the critic *after* this step's critic update under
+    ``update_order="critic_first"`` (the default), or through the critic *before* it under ``"simultaneous"``
+    (the reference code: one ``sess.run`` computes both gradients from the same critic, then applies both).
+    The critic target ``y`` is computed from the target networks before either step, in both orders; the
+    targets then move towards the new online networks."""
     opt_a, opt_c = optimizers(cfg)
     y = critic_targets(cfg, ts, batch, k_target)
     (c_loss, q_mean), g_c = jax.value_and_grad(lambda c: critic_loss(cfg, c, ts.obs_stats, batch, y),
                                                has_aux=True)(ts.critic)
     upd, critic_opt = opt_c.update(g_c, ts.critic_opt, ts.critic)
     critic = optax.apply_updates(ts.critic, upd)
-    # The actor follows the critic just updated (as DDPG's reference code does).
-    obj, g_a = jax.value_and_grad(lambda a: -actor_objective(cfg, a, critic, ts.obs_stats, batch, k_actor))(ts.actor)
+    # The actor's critic: the one just updated ("critic_first"), or the one before ("simultaneous", the reference's).
+    critic_for_actor = critic if cfg.update_order == "critic_first" else ts.critic
+    obj, g_a = jax.value_and_grad(lambda a: -actor_objective(cfg, a, critic_for_actor, ts.obs_stats, batch,
+                                                             k_actor))(ts.actor)
     upd, actor_opt = opt_a.update(g_a, ts.actor_opt, ts.actor)
     actor = optax.apply_updates(ts.actor, upd)
     # Target networks: θ⁻ <- τ θ + (1 - τ) θ⁻ at every update
@@ -501,21 +566,38 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     unit = cfg.train_every * cfg.num_envs
     units_per_block = cfg.eval_every // unit
     n_blocks = cfg.num_steps // cfg.eval_every
+    # Fresh reset states every reset_every acting steps, not every step: a Brax reset costs a step.  When a
+    # unit is longer than that (the reference's train_every=100), the refresh happens inside the unit.
+    pool_in_unit = cfg.train_every > cfg.reset_every
     pool_every = max(1, cfg.reset_every // cfg.train_every)
+    refresh = lambda ts, k: ts.replace(reset_pool=_reset(cfg, k))
+
+    def burst(ts, key):
+        # updates_per_train gradient steps, each on its own batch; the losses reported are their means.
+        if cfg.updates_per_train == 1:
+            return update(cfg, ts, key)
+        ts, losses = jax.lax.scan(lambda ts, k: update(cfg, ts, k), ts, jax.random.split(key, cfg.updates_per_train))
+        return ts, jax.tree.map(jnp.mean, losses)
 
     def unit_step(ts, u):
-        # u is an unbatched scan input: the warm-up branch below stays a real branch under vmap.
+        # u (and i below) are unbatched scan inputs: the branches below stay real branches under vmap.
         k_act, k_update, k_pool = jax.random.split(jax.random.fold_in(k_run, u), 3)
-        # Fresh reset states every reset_every acting steps, not every step: a Brax reset costs a step.
-        ts = jax.lax.cond(u % pool_every == 0, lambda ts: ts.replace(reset_pool=_reset(cfg, k_pool)),
-                          lambda ts: ts, ts)
+        if not pool_in_unit:
+            ts = jax.lax.cond(u % pool_every == 0, lambda ts: refresh(ts, k_pool), lambda ts: ts, ts)
         warmup = u * unit < cfg.learning_starts
-        ts, stats = jax.lax.scan(lambda ts, i: act(cfg, ts, jax.random.fold_in(k_act, i), warmup), ts,
-                                 jnp.arange(cfg.train_every))
+
+        def act_step(ts, i):
+            if pool_in_unit:
+                ts = jax.lax.cond(i % cfg.reset_every == 0, lambda ts: refresh(ts, jax.random.fold_in(k_pool, i)),
+                                  lambda ts: ts, ts)
+            return act(cfg, ts, jax.random.fold_in(k_act, i), warmup)
+
+        ts, stats = jax.lax.scan(act_step, ts, jnp.arange(cfg.train_every))
         stats = jax.tree.map(jnp.sum, stats)
         nan = jnp.full((), jnp.nan, jnp.float32)
+        # Then the burst of updates, once the buffer holds learning_starts transitions.
         updated = (u + 1) * unit >= cfg.learning_starts
-        ts, losses = jax.lax.cond(updated, lambda ts: update(cfg, ts, k_update),
+        ts, losses = jax.lax.cond(updated, lambda ts: burst(ts, k_update),
                                   lambda ts: (ts, {"critic_loss": nan, "actor_loss": nan, "q_mean": nan}), ts)
         ok = ~updated | (jnp.isfinite(losses["critic_loss"]) & jnp.isfinite(losses["actor_loss"]))
         progress.tick((u + 1) * unit, cfg.num_steps, unit)  # traces nothing unless a sweep shows progress
