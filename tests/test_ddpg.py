@@ -244,6 +244,7 @@ def n_updates(opt_state) -> int:
     return int(opt_state[0].count)  # Adam's step count: one per gradient step
 
 
+@pytest.mark.slow
 def test_the_schedule_does_exactly_updates_per_train_updates_after_each_train_every_acting_steps():
     f = jax.jit(ddpg.train_state)
     # The reference's schedule: 50 updates after each 100 env steps. 1,000 steps, updates from the 3rd unit on:
@@ -284,6 +285,7 @@ def test_the_critic_l2_term_under_each_convention(convention, scale):
     assert float(loss - mse) == pytest.approx(0.01 * scale * sum_w2, rel=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("order", ["critic_first", "simultaneous"])
 def test_the_actor_gradient_goes_through_the_critic_the_update_order_names(order):
     # A large critic step, so that the critic before and after it give clearly different actor gradients.

@@ -211,6 +211,7 @@ def cliff_sweep():
                             "mu_star": np.arange(cmdp.num_states)})
 
 
+@pytest.mark.slow
 def test_cliff_bounds_hold_and_orderings(cliff_sweep):
     m = cliff_sweep.metrics
     assert np.all(m["bias"] <= m["bias_bound"] + 1e-10)
