@@ -555,3 +555,36 @@ def nested(v, dtype):
     if v.dtype == object:
         return np.array([nested(x, dtype) for x in v], dtype=dtype) if len(v) else np.zeros((0,), dtype)
     return v
+
+
+def test_a_read_that_a_save_overtakes_is_read_again_from_the_new_folder(tmp_path, old_new, monkeypatch):
+    # The reader has the old manifest when an overwrite swaps the folder: it must return the new result
+    # whole (it refused before, or raised FileNotFoundError when it fell between the two renames).
+    old, new = old_new
+    want = load_table(save(new, "b", root=tmp_path / "ref"))[0]
+    save(old, "x", root=tmp_path)
+    real, calls = store_mod._check_file, []
+
+    def overtaken(path, rel, entry, keep):
+        if not calls:
+            calls.append(rel)
+            save(new, "x", root=tmp_path, overwrite=True)
+        return real(path, rel, entry, keep)
+
+    monkeypatch.setattr(store_mod, "_check_file", overtaken)
+    assert same_table(load_table(tmp_path / "x")[0], want)
+
+
+def test_a_folder_removed_under_a_reader_is_a_refusal_not_a_traceback(tmp_path, old_new, monkeypatch):
+    old, _ = old_new
+    save(old, "x", root=tmp_path)
+    real = store_mod._check_file
+
+    def removed(path, rel, entry, keep):
+        if (tmp_path / "x").exists():
+            shutil.rmtree(tmp_path / "x")
+        return real(path, rel, entry, keep)
+
+    monkeypatch.setattr(store_mod, "_check_file", removed)
+    with pytest.raises(ValueError, match="argument 'path'"):
+        load_table(tmp_path / "x")

@@ -398,13 +398,45 @@ def _verify(path: Path, keep: tuple[str, ...] = ()) -> tuple[dict[str, Any], dic
     return manifest, kept
 
 
+def _identity(path: Path) -> tuple[int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
+def _verify_stable(path: Path, keep: tuple[str, ...] = (), tries: int = 5) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """:func:`_verify`, read again if a save replaced the folder meanwhile.
+
+    An overwrite renames a whole new folder into place, so a reader can start on the old folder and
+    find the new one (or, between the two renames, none) half-way: a mix that is refused, or a file
+    gone from under it.  If the folder at ``path`` is another one after the read (or a file vanished),
+    the read is repeated; what is returned always comes from one folder that matched its manifest.
+    """
+    for _ in range(tries):
+        before = _identity(path)
+        try:
+            out = _verify(path, keep)
+        except (ValueError, FileNotFoundError) as e:
+            if before is not None and _identity(path) == before and not isinstance(e, FileNotFoundError):
+                raise
+            if before is None and _identity(path) is None:
+                raise
+            continue
+        if _identity(path) == before:
+            return out
+    raise ValueError(f"argument 'path': {path} kept changing while it was read (saves to it in progress); "
+                     "read it again when they are done")
+
+
 def verify(path: str | os.PathLike) -> dict[str, Any]:
     """Checks every file a results folder's manifest lists (present, size, SHA-256); returns the manifest.
 
     Raises ``ValueError`` naming the folder and the file at the first one missing or changed.  Files the
     manifest does not list (e.g. a plot drawn later) are not part of the result and are not checked.
     """
-    return _verify(Path(path))[0]
+    return _verify_stable(Path(path))[0]
 
 
 # ---------------------------------------------------------------------------------------- save, load
@@ -530,7 +562,7 @@ def load_table(path: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, Any]]:
     ``ValueError`` naming the folder and the file.
     """
     path = Path(path)
-    _, data = _verify(path, keep=("table.parquet", "metadata.json"))
+    _, data = _verify_stable(path, keep=("table.parquet", "metadata.json"))
     table = pd.read_parquet(io.BytesIO(data["table.parquet"]))
     meta = json.loads(data["metadata.json"])
     return table, meta
