@@ -11,7 +11,7 @@ from ecjax.sweeps import axis, grid, memory, sweep
 from ecjax.sweeps.sweep import _chunk_width
 from ecjax.tabular.qlearning import qlearning_config, train
 
-from test_sweep import ToyConfig, toy_run
+from helpers import ToyConfig, toy_run
 
 
 def test_estimate_counts_the_replay_buffer_and_300_big_agents_are_chunked_on_24_gib():

@@ -16,11 +16,10 @@ from ecjax.envs.cliff import t_cliff_walking
 from ecjax.envs.finite_env import FiniteMDPEnv
 from ecjax.sweeps import grid, sweep
 
+from helpers import small_ddqn
 
-def small(env="CartPole-v1", **kw):
-    base = dict(num_steps=2_000, eval_every=1_000, learning_starts=200, buffer_size=1_000, eval_envs=2,
-                eval_steps=50, target_period=100, lr=1e-3)
-    return ddqn.ddqn_config(env, **{**base, **kw})
+
+small = small_ddqn
 
 
 def fixed_batch(cfg, key, n=16):

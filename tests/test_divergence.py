@@ -6,7 +6,7 @@ import pytest
 from ecjax.deep import ddpg, ddqn
 from ecjax.sweeps import grid, sweep
 
-from test_ddqn import small
+from helpers import small_ddqn as small
 
 
 def _check(res, lr_name, bad_lr, good_lr, eval_every):

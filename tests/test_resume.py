@@ -12,7 +12,7 @@ import pytest
 
 from ecjax.sweeps import grid, sweep
 
-from test_sweep import ToyConfig, toy_run
+from helpers import ToyConfig, toy_run
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = Path(__file__).with_name("scripts") / "resume_run.py"

@@ -6,35 +6,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import struct
 
 import ecjax
 from ecjax.sweeps import grid, load, load_table, save, sweep, zipped
-from ecjax import _checks
 
-
-@struct.dataclass
-class ToyConfig:
-    alpha: jax.Array = 0.1
-    lr: jax.Array = 1.0
-    alpha_map: jax.Array = struct.field(default_factory=lambda: jnp.zeros(3))
-    horizon: int = struct.field(pytree_node=False, default=4)
-    mode: str = struct.field(pytree_node=False, default="a")
-
-    def check(self):
-        _checks.check_range("alpha", self.alpha, 0.0, 1.0)
-        _checks.check_range("lr", self.lr, 0.0, np.inf, lo_open=True)
-
-
-TRACED = []
-
-
-def toy_run(cfg, key):
-    TRACED.append(cfg.horizon)
-    noise = jax.random.normal(key, (cfg.horizon,))
-    curve = cfg.alpha * jnp.arange(cfg.horizon) + cfg.lr * noise + jnp.sum(cfg.alpha_map)
-    bonus = 100.0 if cfg.mode == "b" else 0.0
-    return {"final": curve[-1] + bonus, "curve": curve, "nested": {"u": jax.random.uniform(key)}}
+from helpers import TRACED, ToyConfig, toy_run
 
 
 def test_table_rows_in_product_order_with_seeds_innermost():
