@@ -213,10 +213,14 @@ def test_normalisation_puts_tasks_on_one_scale(folders):
     assert "min-max per task" in mm.scale
     # "big" is small x 10 + 100 in distribution: after normalising, its column is on small's scale
     assert np.ptp(raw.settings["alpha=0.1"]["standard"][:, 1]) > 5 * np.ptp(raw.settings["alpha=0.1"]["standard"][:, 0])
-    bl = stats.normalize(stats.score_matrices({"big": load(folders["big"])}), "baseline", "standard")  # returns ~100
-    for st in bl.settings.values():
+    big_raw = stats.score_matrices({"big": load(folders["big"])})
+    bl = stats.normalize(big_raw, "baseline", "standard")  # returns ~100
+    for k, st in bl.settings.items():
+        ref = scipy.stats.trim_mean(big_raw.settings[k]["standard"][:, 0], 0.25)
         assert scipy.stats.trim_mean(st["standard"][:, 0], 0.25) == pytest.approx(1.0)
-        assert 1.1 < scipy.stats.trim_mean(st["expected"][:, 0], 0.25) < 1.5  # 30 above ~100
+        # every score divided by the baseline's raw IQM, nothing else
+        np.testing.assert_allclose(st["expected"], big_raw.settings[k]["expected"] / ref, rtol=1e-12)
+        assert scipy.stats.trim_mean(st["expected"][:, 0], 0.25) > 1.0  # Expected is shifted up
     assert bl.scale == "test_return / standard's IQM per task and setting (standard = 1)"
     # P(X > Y) does not depend on the scale
     a, b = (stats.improvement(v.settings["alpha=0.1"], "standard", reps=200) for v in (raw, mm))

@@ -263,10 +263,9 @@ def sweep(
       product order and seeds innermost.
 
     Raises:
-      ValueError: unknown axis names, empty or mismatched axes, values that are not of their
-        field's type (a float on an integer leaf, an unknown criterion name) or fail
-        ``config.check()`` (:mod:`ecjax.sweeps.fields`), bad seeds, or a sweep too big for the
-        memory budget; raised before anything is compiled.
+      ValueError: before anything is compiled: unknown, empty or mismatched axes, values not of
+        their field's type or failing ``config.check()`` (:mod:`ecjax.sweeps.fields`), bad seeds,
+        or a sweep too big for the memory budget.
     """
     g = as_grid(grid)
     _check_options(run, g, progress=progress, resume=resume, step_axes=step_axes, batch_size=batch_size,
@@ -275,10 +274,7 @@ def sweep(
     mesh = _mesh(devices)
     # Every process of a multi-process sweep must plan the same chunks: process 0's budget is used.
     budget = distributed.same_everywhere(memory.parse_budget(memory_budget))
-    if pad_to is not None and (isinstance(pad_to, bool) or not isinstance(pad_to, (int, np.integer)) or pad_to < 2
-                               or pad_to % (1 if mesh is None else mesh.size)):
-        raise ValueError(f"argument 'pad_to' must be None or an integer >= 2 and a multiple of the device count; "
-                         f"got {pad_to!r}")
+    _check_pad_to(pad_to, mesh)
     g = fields.prepare(config, g)
     N = g.size * n_seeds
     memory.check_host("the sweep's rows (keys, seeds, axis values)", N * _row_bytes(g), budget, N)
@@ -299,34 +295,35 @@ def sweep(
     groups = _groups(config, rows, static_names, traced_names, one, bar)
     host = _host_bytes(groups, g, N)
     memory.check_host("the sweep's rows and results", host, budget, N)
-    store = None
-    if resume is not None:
-        settings = {"common_random_numbers": list(common_random_numbers), "split_axes": list(split_axes),
-                    "batch_size": batch_size, "chunk_size": chunk_size, "devices": 1 if mesh is None else mesh.size}
-        store = ChunkStore(resume, fingerprint(run, config, g.describe(), seeds_arr, settings), restart=restart,
-                           writer=distributed.is_writer())
-        distributed.barrier("ecjax.sweep.resume")  # process 0 has set the folder up before anyone reads it
-
+    store = None if resume is None else _chunk_store(
+        resume, restart, fingerprint(run, config, g.describe(), seeds_arr, {
+            "common_random_numbers": list(common_random_numbers), "split_axes": list(split_axes),
+            "batch_size": batch_size, "chunk_size": chunk_size, "devices": 1 if mesh is None else mesh.size}))
     metrics = _allocate(groups, N)
     runner = _Runner(one, mesh, store, bar, budget - host, budget, batch_size, chunk_size, pad_to, rows.keys, metrics)
     for gi, group in enumerate(groups):
         runner.run_group(gi, group, len(groups))
     if bar is not None:
         bar.close()
-    return SweepResult(
-        grid=g,
-        axes=rows.vals,
-        seeds=rows.seeds,
-        key_hash=rows.hashes,
-        metrics=metrics,
-        step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()},
-        timing={"compile_s": runner.compile_s, "run_s": runner.run_s, "wall_s": time.perf_counter() - t0,
-                "chunks": runner.chunks, "chunks_run": runner.chunks_run, "memory_budget": budget,
-                "host_bytes": host, "calls": runner.plan},
-        name=name,
-        axis_index=rows.index,
-        curves=metrics_of.curves_of(run),
-    )
+    timing = {"compile_s": runner.compile_s, "run_s": runner.run_s, "wall_s": time.perf_counter() - t0,
+              "chunks": runner.chunks, "chunks_run": runner.chunks_run, "memory_budget": budget,
+              "host_bytes": host, "calls": runner.plan}
+    return SweepResult(grid=g, axes=rows.vals, seeds=rows.seeds, key_hash=rows.hashes, metrics=metrics,
+                       step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()}, timing=timing,
+                       name=name, axis_index=rows.index, curves=metrics_of.curves_of(run))
+
+
+def _check_pad_to(pad_to, mesh) -> None:
+    if pad_to is not None and (isinstance(pad_to, bool) or not isinstance(pad_to, (int, np.integer)) or pad_to < 2
+                               or pad_to % (1 if mesh is None else mesh.size)):
+        raise ValueError(f"argument 'pad_to' must be None or an integer >= 2 and a multiple of the device count; "
+                         f"got {pad_to!r}")
+
+
+def _chunk_store(resume, restart: bool, fp: dict[str, Any]) -> ChunkStore:
+    store = ChunkStore(resume, fp, restart=restart, writer=distributed.is_writer())
+    distributed.barrier("ecjax.sweep.resume")  # process 0 has set the folder up before anyone reads it
+    return store
 
 
 class _Runner:
