@@ -442,6 +442,27 @@ def panel_title(result, keys: tuple[int, ...], blocks: Sequence[int]) -> str:
     return ", ".join(parts)
 
 
+def _panel_blocks(result, panels: str | Sequence[str] | None, hue: str | None) -> list[int]:
+    """The grid blocks that make the panels: ``panels``' (checked), or every varying block but the hue's.
+    Refuses a varying axis that is neither a panel nor the hue (its grid points would be averaged)."""
+    hb = _block_of(result, hue) if hue is not None else None
+    if panels is None:
+        return _varying(result, {hb} if hb is not None else set())
+    names = [panels] if isinstance(panels, str) else list(panels)
+    for n in names:
+        if n not in result.grid.names:
+            raise ValueError(f"argument 'panels': unknown axis '{n}'; axes are {list(result.grid.names)}")
+    pblocks = list(dict.fromkeys(_block_of(result, n) for n in names))
+    if hb in pblocks:
+        raise ValueError(f"argument 'panels': axis '{hue}' is the hue already; give panels another axis")
+    left = _varying(result, set(pblocks) | ({hb} if hb is not None else set()))
+    if left:
+        raise ValueError(f"argument 'panels': axes {[result.grid.blocks[b][0].name for b in left]} vary but "
+                         "are neither panels nor hue, so their grid points would be averaged together; add "
+                         "them to the panels (or select one value)")
+    return pblocks
+
+
 def curves_figure(result, metrics: Sequence[str] | None = None, panels: str | Sequence[str] | None = None,
                   hue: str | None = "auto", level: float = 0.9, *, overlay: bool = False,
                   labels: Mapping[str, str] | None = None, metric_labels: Mapping[str, str] | None = None,
@@ -471,22 +492,7 @@ def curves_figure(result, metrics: Sequence[str] | None = None, panels: str | Se
     if not rows:
         raise ValueError(f"argument 'metrics': nothing to plot: this result has no curves "
                          f"(scalars {result.scalar_metrics}{'; skipped ' + ', '.join(skipped) if skipped else ''})")
-    hb = _block_of(result, hue) if hue is not None else None
-    if panels is None:
-        pblocks = _varying(result, {hb} if hb is not None else set())
-    else:
-        names = [panels] if isinstance(panels, str) else list(panels)
-        for n in names:
-            if n not in result.grid.names:
-                raise ValueError(f"argument 'panels': unknown axis '{n}'; axes are {list(result.grid.names)}")
-        pblocks = list(dict.fromkeys(_block_of(result, n) for n in names))
-        if hb in pblocks:
-            raise ValueError(f"argument 'panels': axis '{hue}' is the hue already; give panels another axis")
-        left = _varying(result, set(pblocks) | ({hb} if hb is not None else set()))
-        if left:
-            raise ValueError(f"argument 'panels': axes {[result.grid.blocks[b][0].name for b in left]} vary but "
-                             "are neither panels nor hue, so their grid points would be averaged together; add "
-                             "them to the panels (or select one value)")
+    pblocks = _panel_blocks(result, panels, hue)
     pkeys = _keys(result, pblocks)
     cells = _unique_rows(pkeys)
     if len(cells) > MAX_PANELS:
