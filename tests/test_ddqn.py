@@ -208,6 +208,7 @@ def test_patch_network_is_minatars_convolution():
         (dict(criterion="greedy"), "argument 'criterion'"),
         (dict(eval_every=999), "argument 'eval_every'"),
         (dict(target_alpha="annealed"), "argument 'target_alpha'"),
+        (dict(surrogate_stores="chosen"), "argument 'surrogate_stores'"),
         (dict(lr=0.0), "argument 'lr'"),
         (dict(gamma=1.0), "argument 'gamma'"),
     ],

@@ -16,7 +16,9 @@ The criterion is an integer leaf, like α, so one vmapped sweep holds all three.
 While ε anneals from ``eps_start`` to α, ``target_alpha`` says which α Expected's
 target uses: ``"final"`` (the constant α, as the paper's code does) or
 ``"current"`` (the ε the transition was collected with, stored with it).
-The paper's theory is for a fixed α.
+The paper's theory is for a fixed α.  While ε_t > α, Surrogate's ``a_chosen`` is the
+agent's own ε'_t-greedy behaviour (:func:`explore`), so that what it stores is always data of
+M_α; ``surrogate_stores="greedy"`` stores argmax q instead, as the paper's code does.
 """
 
 from __future__ import annotations
@@ -53,7 +55,10 @@ class DDQNConfig:
     (env steps before the first update), ``train_every`` (acting steps per update; each acting
     step steps all ``num_envs`` envs), ``eval_every`` (env steps between evaluations),
     ``eval_envs`` × ``eval_steps`` (each evaluation runs that many envs that many steps per ε
-    and averages the episodes they finish), ``target_alpha``, ``obs_dtype`` (how the buffer
+    and averages the episodes they finish), ``target_alpha``, ``surrogate_stores`` (the action
+    Surrogate stores: ``"behaviour"``, the agent's own ε'-greedy action, so that its data come from
+    M_α while ε anneals too, or ``"greedy"``, argmax q whatever ε_t, as the paper's code does; see
+    :func:`explore`), ``obs_dtype`` (how the buffer
     stores observations) and ``loss`` (``"huber"`` or ``"mse"``).
     """
 
@@ -83,6 +88,7 @@ class DDQNConfig:
     eval_envs: int = struct.field(pytree_node=False, default=8)
     eval_steps: int = struct.field(pytree_node=False, default=1_000)
     target_alpha: str = struct.field(pytree_node=False, default="final")
+    surrogate_stores: str = struct.field(pytree_node=False, default="behaviour")
     obs_dtype: str = struct.field(pytree_node=False, default="float32")
     loss: str = struct.field(pytree_node=False, default="huber")
 
@@ -126,6 +132,8 @@ class DDQNConfig:
         replay.check_schedule(self)
         if self.target_alpha not in ("final", "current"):
             raise ValueError(f"argument 'target_alpha' must be 'final' or 'current'; got {self.target_alpha!r}")
+        if self.surrogate_stores not in ("behaviour", "greedy"):
+            raise ValueError(f"argument 'surrogate_stores' must be 'behaviour' or 'greedy'; got {self.surrogate_stores!r}")
         if self.obs_dtype not in ("float32", "uint8"):
             raise ValueError(f"argument 'obs_dtype' must be 'float32' or 'uint8'; got {self.obs_dtype!r}")
         if self.loss not in ("huber", "mse"):
@@ -192,14 +200,41 @@ def epsilon(cfg: DDQNConfig, t) -> jax.Array:
 
 
 def explore(cfg: DDQNConfig, key, q, eps):
-    """The two-stage exploration: ``a_chosen = argmax q``, then ε-greedy towards π0. ``q [..., A]``."""
-    k_x, k_pi0 = jax.random.split(key)
+    """The two-stage exploration, ``q [..., A]``: returns ``(a_greedy, a_behave, a_env)``.
+
+    ``a_greedy = argmax q``; ``a_env``, the executed action, is ε-greedy towards π0.  It is read as
+    two independent coins: the agent's own behaviour ``a_behave`` is ε'-greedy, with
+    ``ε' = (ε - α) / (1 - α)`` (0 once ε ≤ α), and the fixed exploration of M_α replaces it by a π0
+    draw with probability α; ``(1 - ε')(1 - α) = 1 - ε``, so ``a_env`` has the ε-greedy law.  ``a_env``
+    is drawn from one coin as plain ε-greedy would be, and ``a_behave`` from its law given ``a_env``
+    (another key), so the executed actions do not depend on whether anything reads ``a_behave``.
+    """
+    k_x, k_pi0, k_behave = jax.random.split(key, 3)
     # a_chosen <- argmax_a q(s_t, a | θ)
-    a_chosen = jnp.argmax(q, axis=-1)
-    # X_t ~ Bernoulli(1 - α);  a_env = a_chosen if X_t = 1, else a ~ π0
-    X = jax.random.uniform(k_x, a_chosen.shape) < 1.0 - eps
-    a_pi0 = jax.random.categorical(k_pi0, jnp.log(cfg.pi0), shape=a_chosen.shape)
-    return a_chosen, jnp.where(X, a_chosen, a_pi0)
+    a_greedy = jnp.argmax(q, axis=-1)
+    # X_t ~ Bernoulli(1 - ε);  a_env = a_chosen if X_t = 1, else a ~ π0
+    X = jax.random.uniform(k_x, a_greedy.shape) < 1.0 - eps
+    a_pi0 = jax.random.categorical(k_pi0, jnp.log(cfg.pi0), shape=a_greedy.shape)
+    a_env = jnp.where(X, a_greedy, a_pi0)
+    return a_greedy, behaviour(cfg, k_behave, a_greedy, a_env, X, eps), a_env
+
+
+def behaviour(cfg: DDQNConfig, key, a_greedy, a_env, kept, eps):
+    """The agent's own ε'-greedy action given the executed one (see :func:`explore`).
+
+    Where the greedy action was kept, it is the behaviour too.  Where a π0 draw was executed, the
+    fixed exploration drew it with probability ``α/ε`` (then the behaviour was greedy with
+    probability ``1 - ε'`` and another π0 draw otherwise); else the behaviour itself drew it.
+    """
+    k_u, k_pi0 = jax.random.split(key)
+    eps = jnp.asarray(eps, jnp.float32)
+    alpha = jnp.minimum(cfg.alpha, eps)
+    eps_b = jnp.where(alpha < 1.0, (eps - alpha) / jnp.maximum(1.0 - alpha, 1e-12), 0.0)
+    p_self = jnp.where(eps > 0, (eps - alpha) / jnp.maximum(eps, 1e-12), 0.0)  # P(behaviour drew a_env | a π0 draw ran)
+    u = jax.random.uniform(k_u, a_env.shape)
+    other = jax.random.categorical(k_pi0, jnp.log(cfg.pi0), shape=a_env.shape)
+    explored = jnp.where(u < p_self, a_env, jnp.where(u < p_self + (1.0 - p_self) * eps_b, other, a_greedy))
+    return jnp.where(kept, a_greedy, explored)
 
 
 def _env_step(cfg: DDQNConfig, key, env_state, action):
@@ -214,12 +249,15 @@ def act(cfg: DDQNConfig, net, ts: TrainState, key, t):
     """One acting step of all ``num_envs`` envs; stores the transitions. Returns ``(ts, episode stats)``."""
     k_explore, k_env = jax.random.split(key)
     eps = epsilon(cfg, t)
-    a_chosen, a_env = explore(cfg, k_explore, net.apply(ts.params, ts.obs), eps)
+    a_greedy, a_behave, a_env = explore(cfg, k_explore, net.apply(ts.params, ts.obs), eps)
+    # Surrogate's a_chosen: the agent's own behaviour (the data of M_α at every ε_t), or the greedy action
+    a_chosen = a_behave if cfg.surrogate_stores == "behaviour" else a_greedy
     # r_t, s_{t+1} <- ACT(a_env)
     obs, env_state, r, terminated, truncated, s_next = _env_step(cfg, k_env, ts.env_state, a_env)
     # Store (s_t, a, r_t, s_{t+1}): a = a_env (DDQN, Expected) or a_chosen (Surrogate)
+    stored = crit.stored_action(cfg.criterion, a_chosen, a_env)
     transition = {
-        "obs": ts.obs, "action": crit.stored_action(cfg.criterion, a_chosen, a_env), "reward": r,
+        "obs": ts.obs, "action": stored, "reward": r,
         "next_obs": s_next, "terminated": terminated, "eps": jnp.broadcast_to(eps, r.shape),
     }
     buffer = replay.add(ts.buffer, transition)
@@ -228,6 +266,7 @@ def act(cfg: DDQNConfig, net, ts: TrainState, key, t):
     stats = {
         "return_sum": jnp.sum(jnp.where(done, score, 0.0)), "episodes": jnp.sum(done),
         "terminated": jnp.sum(terminated), "truncated": jnp.sum(truncated & ~terminated),
+        "stored_differs": jnp.sum(stored != a_env),
     }
     ts = ts.replace(buffer=buffer, env_state=env_state, obs=obs, ep_return=jnp.where(done, 0.0, score))
     return ts, stats
@@ -300,7 +339,7 @@ def evaluate(cfg: DDQNConfig, net, params, key) -> dict[str, jax.Array]:
         obs, env_state, score, total, count = carry
         k_explore, k_env = jax.random.split(k)
         eps = jnp.repeat(eps_levels, E)
-        _, a = explore(cfg, k_explore, net.apply(params, obs), eps)
+        a = explore(cfg, k_explore, net.apply(params, obs), eps)[2]
         obs, env_state, r, terminated, truncated, _ = _env_step(cfg, k_env, env_state, a)
         done = terminated | truncated
         score = score + r
@@ -334,7 +373,9 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     with α-greedy exploration; NaN if none), ``test_return`` (ε = ``eval_eps``), ``test_return_beta
     [T/N, B]`` (ε = each β), ``td_loss`` and ``q_mean`` (means over the block's updates; NaN before
     learning starts), ``episodes_terminated`` and ``episodes_truncated`` (training episodes ended by
-    the game and by the time limit), ``test_episodes [T/N, 1+B]``, ``steps [T/N]`` and ``first_bad_step
+    the game and by the time limit), ``stored_differs`` (the fraction of the block's stored transitions
+    whose executed action is not the stored one: 0 for DDQN and Expected, α(1 - π0(stored)) in
+    expectation for Surrogate), ``test_episodes [T/N, 1+B]``, ``steps [T/N]`` and ``first_bad_step
     [T/N]`` (-1, or the first env step whose loss, or the block's final parameters, were non-finite);
     and two scalars, ``diverged`` and ``diverged_step`` (:mod:`ecjax.deep.health`).
     """
@@ -382,6 +423,7 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
             "q_mean": mean_up(s["q_mean"]),
             "episodes_terminated": jnp.sum(s["terminated"]),
             "episodes_truncated": jnp.sum(s["truncated"]),
+            "stored_differs": jnp.sum(s["stored_differs"]) / cfg.eval_every,
             "steps": (b + 1) * cfg.eval_every,
             "first_bad_step": health.first_bad_step(jnp.append(s["ok"], health.all_finite(ts.params)),
                                                     jnp.append(s["step"], (b + 1) * cfg.eval_every)),
@@ -399,7 +441,7 @@ def train(cfg: DDQNConfig, key: jax.Array) -> dict[str, jax.Array]:
 
 metrics.declare(train, steps="steps",
                 curves=("train_return", "test_return", "test_return_beta", "test_episodes", "td_loss", "q_mean",
-                 "episodes_terminated", "episodes_truncated", "first_bad_step"))
+                 "episodes_terminated", "episodes_truncated", "stored_differs", "first_bad_step"))
 
 
 def q_values(cfg: DDQNConfig, params, obs) -> jax.Array:
