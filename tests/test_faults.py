@@ -588,3 +588,26 @@ def test_a_folder_removed_under_a_reader_is_a_refusal_not_a_traceback(tmp_path, 
     monkeypatch.setattr(store_mod, "_check_file", removed)
     with pytest.raises(ValueError, match="argument 'path'"):
         load_table(tmp_path / "x")
+
+
+def test_a_config_holding_an_env_object_has_one_description_and_a_deep_sweep_resumes(tmp_path):
+    # An env instance used to be described by its repr, memory address included, so a resumed deep
+    # sweep never matched its own chunks ("holds chunks of a different sweep").
+    import json
+
+    from ecjax.deep import ddqn
+    from ecjax.envs.cliff import t_cliff_walking
+    from ecjax.envs.finite_env import FiniteMDPEnv
+    from helpers import small_ddqn
+
+    a, b = store_mod.describe(small_ddqn("Breakout-MinAtar")), store_mod.describe(small_ddqn("Breakout-MinAtar"))
+    assert a == b and "0x" not in json.dumps(a)
+    mdp, _ = t_cliff_walking(dtype=np.float32)
+    d = lambda env: store_mod.describe(env)
+    assert d(FiniteMDPEnv(mdp, max_steps_in_episode=50)) == d(FiniteMDPEnv(mdp, max_steps_in_episode=50))
+    assert d(FiniteMDPEnv(mdp, max_steps_in_episode=50)) != d(FiniteMDPEnv(mdp, max_steps_in_episode=40))
+    assert d(FiniteMDPEnv(mdp)) != d(FiniteMDPEnv(mdp.replace(r=mdp.r * 2)))
+    first = sweep(ddqn.train, small_ddqn(), seeds=2, resume=tmp_path / "r")
+    again = sweep(ddqn.train, small_ddqn(), seeds=2, resume=tmp_path / "r")
+    assert again.timing["chunks_run"] == 0
+    np.testing.assert_array_equal(again.metrics["td_loss"], first.metrics["td_loss"])

@@ -22,6 +22,7 @@ import importlib.metadata
 import io
 import json
 import os
+import types
 import platform
 import re
 import secrets
@@ -98,27 +99,43 @@ def provenance() -> dict[str, Any]:
     }
 
 
-def describe(obj: Any, max_size: int = 256) -> Any:
-    """A JSON-able description of a config pytree: small arrays as lists, big ones by shape and hash."""
+def describe(obj: Any, max_size: int = 256, _depth: int = 0) -> Any:
+    """A JSON-able description of a config pytree: small arrays as lists, big ones by shape and hash.
+
+    Deterministic across processes (a resume fingerprint compares it): other objects, such as an
+    environment instance, are described by their class and their attributes, never by a repr that
+    holds a memory address.
+    """
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {"__type__": type(obj).__name__, **{f.name: describe(getattr(obj, f.name), max_size) for f in dataclasses.fields(obj)}}
+        return {"__type__": type(obj).__name__,
+                **{f.name: describe(getattr(obj, f.name), max_size, _depth) for f in dataclasses.fields(obj)}}
     if isinstance(obj, Mapping):
-        return {str(k): describe(v, max_size) for k, v in obj.items()}
+        return {str(k): describe(v, max_size, _depth) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [describe(v, max_size) for v in obj]
+        return [describe(v, max_size, _depth) for v in obj]
     if isinstance(obj, (str, bool, int, float)) or obj is None:
         return obj
-    if callable(obj):
-        return f"<callable {getattr(obj, '__qualname__', repr(obj))}>"
+    if isinstance(obj, (type, types.ModuleType)) or callable(obj):
+        return f"<{'callable' if callable(obj) and not isinstance(obj, type) else type(obj).__name__} " \
+               f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', getattr(obj, '__name__', '?'))}>"
     try:
         a = np.asarray(obj)
-    except Exception:  # noqa: BLE001 - anything else is described by its repr
-        return repr(obj)
-    if a.dtype == object:
-        return repr(obj)
+    except Exception:  # noqa: BLE001 - anything else is described as an object
+        a = None
+    if a is None or a.dtype == object:
+        return _describe_object(obj, max_size, _depth)
     if a.size <= max_size:
         return a.tolist()
     return {"shape": list(a.shape), "dtype": str(a.dtype), "sha256": hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()}
+
+
+def _describe_object(obj: Any, max_size: int, depth: int) -> dict[str, Any]:
+    """``{"__object__": module.Class, attribute: description, ...}``, attributes to a depth of 3."""
+    out: dict[str, Any] = {"__object__": f"{type(obj).__module__}.{type(obj).__qualname__}"}
+    state = getattr(obj, "__dict__", None)
+    if depth < 3 and isinstance(state, dict):
+        out.update({k: describe(v, max_size, depth + 1) for k, v in sorted(state.items()) if not k.startswith("__")})
+    return out
 
 
 def _fsync_dir(path: Path) -> None:
