@@ -600,8 +600,11 @@ def test_a_config_holding_an_env_object_has_one_description_and_a_deep_sweep_res
     from ecjax.envs.finite_env import FiniteMDPEnv
     from helpers import small_ddqn
 
-    a, b = store_mod.describe(small_ddqn("Breakout-MinAtar")), store_mod.describe(small_ddqn("Breakout-MinAtar"))
-    assert a == b and "0x" not in json.dumps(a)
+    from ecjax.deep import ddpg
+
+    for build in (lambda: small_ddqn("Breakout-MinAtar"), lambda: ddpg.ddpg_config("quadratic_bandit")):
+        a, b = store_mod.describe(build()), store_mod.describe(build())
+        assert a == b and "0x" not in json.dumps(a)   # JSON-able (metadata), and the same every time
     mdp, _ = t_cliff_walking(dtype=np.float32)
     d = lambda env: store_mod.describe(env)
     assert d(FiniteMDPEnv(mdp, max_steps_in_episode=50)) == d(FiniteMDPEnv(mdp, max_steps_in_episode=50))

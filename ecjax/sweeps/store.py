@@ -115,9 +115,13 @@ def describe(obj: Any, max_size: int = 256, _depth: int = 0) -> Any:
         return [describe(v, max_size, _depth) for v in obj]
     if isinstance(obj, (str, bool, int, float)) or obj is None:
         return obj
-    if isinstance(obj, (type, types.ModuleType)) or callable(obj):
-        return f"<{'callable' if callable(obj) and not isinstance(obj, type) else type(obj).__name__} " \
-               f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', getattr(obj, '__name__', '?'))}>"
+    if isinstance(obj, (bytes, bytearray)):
+        return {"bytes": len(obj), "sha256": hashlib.sha256(obj).hexdigest()}
+    if isinstance(obj, types.ModuleType):
+        return f"<module {obj.__name__}>"
+    if isinstance(obj, type) or callable(obj):
+        kind = "class" if isinstance(obj, type) else "callable"
+        return f"<{kind} {getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', repr(obj))}>"
     try:
         a = np.asarray(obj)
     except Exception:  # noqa: BLE001 - anything else is described as an object
