@@ -5,6 +5,9 @@
     ecjax show results/my_sweep             # mean and 90% CI per grid point
     ecjax plot results/my_sweep             # curves per grid point -> results/my_sweep/plot.png
     ecjax rerun results/my_sweep --row 17   # that agent alone, checked against its row
+    ecjax sweep ddqn --set env=Breakout-MinAtar --keep params --name b   # keep each agent's parameters
+    ecjax eval results/b --row 3 --episodes 100 --beta 0.001 0.01        # a saved agent's test scores
+    ecjax render results/b --row 3          # an episode as a GIF (MinAtar, T-Cliff) or HTML (Brax)
 
 Over several processes or hosts, start the same command in each (process 0 writes the results)::
 
@@ -151,17 +154,19 @@ def resolve(args) -> dict[str, Any]:
     for item in args.grid or []:
         k, v = _key_value(item, "--grid")
         grid_spec[k] = parse_axis(k, v)
+    keep = [k for item in (args.keep or []) for k in item.split(",") if k] if args.keep else list(spec.get("keep", []))
     seeds = args.seeds if args.seeds is not None else spec.get("seeds", 1)
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"argument --seeds must be a positive integer; got {seeds!r}")
     return {"experiment": experiment, "settings": settings, "grid": grid_spec, "seeds": seeds,
-            "split_axes": list(spec.get("split_axes", []))}
+            "split_axes": list(spec.get("split_axes", [])), "keep": keep}
 
 
 def _check_toml(path: Path, spec: dict[str, Any]) -> None:
     """The config file's top-level keys and their types, named in the message."""
     types = {"experiment": (str, "a string"), "seeds": (int, "a positive integer"), "config": (dict, "a table"),
-             "grid": (dict, "a table"), "split_axes": (list, "a list of axis names")}
+             "grid": (dict, "a table"), "split_axes": (list, "a list of axis names"),
+             "keep": (list, "a list of part names of the agents' final state")}
     unknown = set(spec) - set(types)
     if unknown:
         raise ValueError(f"argument --config: {path} has unknown top-level keys {sorted(unknown)}; allowed: "
@@ -169,8 +174,9 @@ def _check_toml(path: Path, spec: dict[str, Any]) -> None:
     for key, (cls, what) in types.items():
         if key in spec and (not isinstance(spec[key], cls) or isinstance(spec[key], bool)):
             raise ValueError(f"argument --config: in {path}, '{key}' must be {what}; got {spec[key]!r:.60}")
-    if not all(isinstance(n, str) for n in spec.get("split_axes", [])):
-        raise ValueError(f"argument --config: in {path}, 'split_axes' must be a list of axis names")
+    for key in ("split_axes", "keep"):
+        if not all(isinstance(n, str) for n in spec.get(key, [])):
+            raise ValueError(f"argument --config: in {path}, '{key}' must be a list of names")
 
 
 def build(spec: dict[str, Any]):
@@ -204,7 +210,8 @@ def cmd_sweep(args) -> int:
     run, cfg, g = build(spec)
     res = sweep(run, cfg, g, seeds=spec["seeds"], name=name, devices=devices, memory_budget=args.budget,
                 chunk_size=args.chunk_size, split_axes=spec["split_axes"], progress=not args.quiet,
-                resume=(Path(args.out) / f".{name}.resume") if args.resume else None, restart=args.restart)
+                resume=(Path(args.out) / f".{name}.resume") if args.resume else None, restart=args.restart,
+                keep=spec["keep"] or None)
     widths = [c["chunk_width"] for c in res.timing["calls"]]
     spec = {**spec, "devices": devices, "chunk_widths": widths}
     if writer:  # every process holds the whole result; one writes it
@@ -376,9 +383,9 @@ def cmd_rerun(args) -> int:
     group = list(dict.fromkeys(map(str, combos))).index(str(combos[point]))
     widths = spec.get("chunk_widths") or [2] * (group + 1)
     res = sweep(run, cfg, one, seeds=[seed], devices=spec.get("devices"), pad_to=int(widths[group]),
-                split_axes=spec.get("split_axes", []), progress=False)
+                split_axes=spec.get("split_axes", []), progress=False, keep=spec.get("keep") or None)
     stored = table.iloc[args.row]
-    mismatches = []
+    mismatches = _agent_mismatches(args.results, args.row, res) if spec.get("keep") else []
     for k, v in res.metrics.items():
         col = k
         if col not in table.columns:
@@ -405,6 +412,21 @@ def cmd_rerun(args) -> int:
     return 0
 
 
+def _agent_mismatches(path: str, row: int, res) -> list[str]:
+    """The kept parts' leaves of a re-run agent that differ from the stored agent of ``row``."""
+    from ecjax.sweeps import agents, load
+
+    stored, now = load(path).agent(row), res.agent(0)
+    out = []
+    for part in stored:
+        mine = dict(agents.leaves(now.get(part, {})))
+        for leaf, want in agents.leaves(stored[part]):
+            got = mine.get(leaf)
+            if got is None or np.shape(got) != np.shape(want) or not np.array_equal(got, want, equal_nan=True):
+                out.append(f"agents {part}.{'.'.join(leaf)}")
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="ecjax", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -421,6 +443,9 @@ def main(argv=None) -> int:
                    help="keep finished chunks in OUT/.NAME.resume/ and pick a killed run up (replaces OUT/NAME)")
     s.add_argument("--restart", action="store_true", help="with --resume: discard chunks of a different sweep")
     s.add_argument("--overwrite", action="store_true", help="replace an existing OUT/NAME (as a whole)")
+    s.add_argument("--keep", action="append", metavar="PART",
+                   help="keep these parts of each agent's final state (e.g. params; comma-separated or repeated) "
+                        "under OUT/NAME/agents/, for ecjax eval and render")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--no-cache", action="store_true", help="do not use the persistent compilation cache")
     s.add_argument("--distributed", action="store_true",

@@ -52,3 +52,33 @@ def small_ddqn(env="CartPole-v1", **kw):
     base = dict(num_steps=2_000, eval_every=1_000, learning_starts=200, buffer_size=1_000, eval_envs=2,
                 eval_steps=50, target_period=100, lr=1e-3)
     return ddqn.ddqn_config(env, **{**base, **kw})
+
+
+@struct.dataclass
+class ToyState:
+    """A toy learner's final state: parameters, an optimiser-like tuple with an empty entry, a count."""
+
+    params: dict
+    opt: tuple
+    steps: jax.Array
+
+
+def toy_state(cfg, key):
+    """``(final state, metrics)`` of :func:`toy_run`: the parameters are known from its curve."""
+    m = toy_run(cfg, key)
+    params = {"dense": {"w": 2.0 * m["curve"], "b": cfg.alpha + jnp.zeros(2)}}
+    return ToyState(params=params, opt=((), {"mu": m["curve"][:2]}), steps=jnp.asarray(cfg.horizon)), m
+
+
+def toy_agent_run(cfg, key):
+    """:func:`toy_run` with a declared final state (:func:`toy_state`)."""
+    return toy_state(cfg, key)[1]
+
+
+def _declare_toy():
+    from ecjax.sweeps import agents
+
+    agents.declare(toy_agent_run, state=toy_state)
+
+
+_declare_toy()

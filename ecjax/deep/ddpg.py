@@ -40,7 +40,7 @@ from flax import struct
 from ecjax import _checks
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
-from ecjax.sweeps import metrics, progress
+from ecjax.sweeps import agents, metrics, progress
 from ecjax.envs import control
 
 
@@ -629,6 +629,9 @@ def train(cfg: DDPGConfig, key: jax.Array) -> dict[str, jax.Array]:
     """The curves of :func:`train_state`: the jittable ``train(config, key)`` the sweep runs."""
     return train_state(cfg, key)[1]
 
+
+# sweep(..., keep=("actor", "obs_stats")) keeps parts of the final TrainState (ecjax.sweeps.agents)
+agents.declare(train, state=train_state)
 
 metrics.declare(train, steps="steps",
                 curves=("train_return", "test_return", "test_return_sigma", "test_episodes", "critic_loss",

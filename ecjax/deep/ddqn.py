@@ -35,7 +35,7 @@ from ecjax import _checks
 from ecjax._numerics import pairwise_mean
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
-from ecjax.sweeps import metrics, progress
+from ecjax.sweeps import agents, metrics, progress
 from ecjax.deep.networks import q_network
 from ecjax.envs import gym
 
@@ -438,6 +438,9 @@ def train(cfg: DDQNConfig, key: jax.Array) -> dict[str, jax.Array]:
     """The curves of :func:`train_state`: the jittable ``train(config, key)`` the sweep runs."""
     return train_state(cfg, key)[1]
 
+
+# sweep(..., keep=("params",)) keeps parts of the final TrainState (ecjax.sweeps.agents)
+agents.declare(train, state=train_state)
 
 metrics.declare(train, steps="steps",
                 curves=("train_return", "test_return", "test_return_beta", "test_episodes", "td_loss", "q_mean",

@@ -8,6 +8,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps.grid import Grid
 
 
@@ -29,6 +30,8 @@ class SweepResult:
         their env steps (:func:`ecjax.sweeps.metrics.declare`); other array metrics are tables.
       metadata: for a result read back by :func:`ecjax.sweeps.load`, the rest of its metadata
         (config, provenance, what the experiment added); empty for a fresh one.
+      agents: ``{part: state dict}`` the parts of each agent's final state kept by ``sweep(keep=...)``,
+        every leaf ``[N, ...]`` with row ``i`` the agent of row ``i`` (:mod:`ecjax.sweeps.agents`).
     """
 
     grid: Grid
@@ -42,6 +45,7 @@ class SweepResult:
     axis_index: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     curves: dict[str, str] = dataclasses.field(default_factory=dict)
     metadata: dict[str, Any] = dataclasses.field(default_factory=dict)
+    agents: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.seeds.shape[0])
@@ -130,7 +134,16 @@ class SweepResult:
             seeds=self.seeds[mask],
             key_hash=self.key_hash[mask],
             metrics={k: v[mask] for k, v in self.metrics.items()},
+            agents=agents_of.tree_map(lambda x: x[mask], self.agents),
         )
+
+    def agent(self, row: int) -> dict[str, Any]:
+        """The kept parts of row ``row``'s agent, ``{part: state dict}`` (see :attr:`agents`)."""
+        if not self.agents:
+            raise ValueError("this result holds no agents; sweep with keep=(...) to keep them")
+        if isinstance(row, bool) or not isinstance(row, (int, np.integer)) or not 0 <= row < len(self):
+            raise ValueError(f"argument 'row' must be an integer in [0, {len(self) - 1}]; got {row!r}")
+        return agents_of.row(self.agents, int(row))
 
     def steps(self, name: str) -> np.ndarray | None:
         """A curve's env steps: ``[T]`` (given to the sweep), ``[N, T]`` (the rows' step metric), or None."""

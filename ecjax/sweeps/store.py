@@ -31,7 +31,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path, PurePosixPath
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import jax
 import numpy as np
@@ -39,6 +39,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps.grid import Axis, Grid
 from ecjax.sweeps.result import SweepResult
 
@@ -405,7 +406,9 @@ def _check_file(path: Path, rel: str, entry: Mapping[str, Any], keep: bool) -> b
     return data
 
 
-def _verify(path: Path, keep: tuple[str, ...] = ()) -> tuple[dict[str, Any], dict[str, bytes]]:
+def _verify(path: Path, keep: tuple[str, ...] = (), also: Callable[[str], bool] | None = None
+            ) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """The manifest, and the checked bytes of the files in ``keep`` (and of those ``also`` accepts)."""
     manifest = _read_manifest(path)
     files = manifest["files"]
     missing = [k for k in keep if k not in files]
@@ -413,7 +416,7 @@ def _verify(path: Path, keep: tuple[str, ...] = ()) -> tuple[dict[str, Any], dic
         raise ValueError(f"argument 'path': {path} holds no sweep results (its manifest lists no {', '.join(missing)})")
     kept = {}
     for rel, entry in files.items():
-        data = _check_file(path, rel, entry, rel in keep)
+        data = _check_file(path, rel, entry, rel in keep or (also is not None and also(rel)))
         if data is not None:
             kept[rel] = data
     return manifest, kept
@@ -427,7 +430,8 @@ def _identity(path: Path) -> tuple[int, int] | None:
     return st.st_dev, st.st_ino
 
 
-def _verify_stable(path: Path, keep: tuple[str, ...] = (), tries: int = 5) -> tuple[dict[str, Any], dict[str, bytes]]:
+def _verify_stable(path: Path, keep: tuple[str, ...] = (), tries: int = 5, also: Callable[[str], bool] | None = None
+                   ) -> tuple[dict[str, Any], dict[str, bytes]]:
     """:func:`_verify`, read again if a save replaced the folder meanwhile.
 
     An overwrite renames a whole new folder into place, so a reader can start on the old folder and
@@ -438,7 +442,7 @@ def _verify_stable(path: Path, keep: tuple[str, ...] = (), tries: int = 5) -> tu
     for _ in range(tries):
         before = _identity(path)
         try:
-            out = _verify(path, keep)
+            out = _verify(path, keep, also)
         except (ValueError, FileNotFoundError) as e:
             if before is not None and _identity(path) == before and not isinstance(e, FileNotFoundError):
                 raise
@@ -540,6 +544,8 @@ def save(
 ) -> Path:
     """Writes ``table.parquet``, ``metadata.json`` (and ``figure.png``) and ``manifest.json`` as ``root/name/``.
 
+    A result with kept agents (``sweep(keep=...)``) also gets ``agents/<part>.msgpack``, one flax msgpack
+    checkpoint per part (:mod:`ecjax.sweeps.agents`), listed in the manifest like every other file.
     The folder appears whole or not at all (see the module docstring).  An existing ``root/name`` is
     refused before anything is written unless ``overwrite=True``; then it is replaced as a whole, so
     none of its old files (an old plot, say) stay beside the new ones.  Returns the folder.  ``extra``
@@ -560,6 +566,7 @@ def save(
         "curves": result.curves,
         "timing": result.timing,
         "config": describe(config),
+        **({"agents": {"rows": len(result), "parts": agents_of.layout(result.agents)}} if result.agents else {}),
         **provenance(),
         **(dict(extra) if extra else {}),
     }
@@ -570,6 +577,10 @@ def save(
         _write_new(folder / "metadata.json", lambda f: f.write(body))
         if figure is not None:
             _write_new(folder / "figure.png", lambda f: figure.savefig(f, format="png", dpi=130, bbox_inches="tight"))
+        if result.agents:
+            (folder / agents_of.FOLDER).mkdir()
+        for part, tree in result.agents.items():  # one part in memory as bytes at a time
+            _write_new(folder / agents_of.file_name(part), lambda f: f.write(agents_of.to_bytes(tree)))
 
     _publish(out, fill, overwrite)
     return out
@@ -589,16 +600,48 @@ def load_table(path: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, Any]]:
     return table, meta
 
 
-def load(path: str | os.PathLike) -> SweepResult:
+def load(path: str | os.PathLike, agents: bool | Sequence[str] = True) -> SweepResult:
     """The :class:`SweepResult` saved in a folder (verified first, see :func:`load_table`).
 
     ``summary``, ``select``, ``curve``, ``value`` and ``to_long`` work as on the sweep's own result;
     ``timing`` is the stored one and ``metadata`` holds the rest of ``metadata.json`` (config,
     provenance).  The grid is rebuilt from the metadata and checked against the table's columns.
     Array-valued axes too large to be stored in the metadata come back as their index.
+
+    ``agents``: the kept parts to read into ``result.agents`` (every leaf ``[N, ...]``, checked against
+    the metadata): all (``True``), none (``False``: their files are still verified, not parsed), or
+    the named ones.
     """
-    table, meta = load_table(path)
-    return from_table(table, meta, where=str(path))
+    path = Path(path)
+    if not (isinstance(agents, bool) or (isinstance(agents, Sequence) and not isinstance(agents, str)
+                                         and all(isinstance(a, str) for a in agents))):
+        raise ValueError(f"argument 'agents' must be True, False or a list of part names; got {agents!r}")
+    files = None if isinstance(agents, bool) else {agents_of.file_name(a) for a in agents}
+    wanted = lambda rel: bool(agents) and (rel.startswith(agents_of.FOLDER + "/") if files is None else rel in files)
+    _, data = _verify_stable(path, keep=("table.parquet", "metadata.json"), also=wanted)
+    table, meta = pd.read_parquet(io.BytesIO(data["table.parquet"])), json.loads(data["metadata.json"])
+    result = from_table(table, meta, where=str(path))
+    result.agents = _agents(data, meta.get("agents"), agents, str(path), len(result))
+    return result
+
+
+def _agents(data: Mapping[str, bytes], desc: Any, which: bool | Sequence[str], where: str, rows: int) -> dict:
+    """The kept parts asked for, parsed from their verified bytes and checked against the metadata."""
+    parts = desc.get("parts") if isinstance(desc, Mapping) else None
+    if desc is not None and (not isinstance(parts, Mapping) or desc.get("rows") != rows):
+        raise ValueError(f"{where}: metadata.json's 'agents' does not describe {rows} rows of parts; the folder is "
+                         "damaged or was edited")
+    names = list(parts or {}) if which is True else [] if which is False else list(which)
+    unknown = [n for n in names if n not in (parts or {})]
+    if unknown:
+        raise ValueError(f"argument 'agents': {where} keeps no part(s) {unknown}; it keeps {list(parts or {})}")
+    out = {}
+    for n in names:
+        if agents_of.file_name(n) not in data:
+            raise ValueError(f"{where}: metadata.json lists the agents' part {n!r}, but the manifest lists no "
+                             f"{agents_of.file_name(n)}; the folder is damaged or was edited")
+        out[n] = agents_of.from_bytes(data[agents_of.file_name(n)], n, parts[n], rows, where)
+    return out
 
 
 def from_table(table: pd.DataFrame, meta: Mapping[str, Any], where: str = "the table") -> SweepResult:

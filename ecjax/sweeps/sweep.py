@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps import distributed, fields, memory
 from ecjax.sweeps import metrics as metrics_of
 from ecjax.sweeps.progress import Progress, reporting
@@ -135,8 +136,9 @@ class _Group:
     config: Any                      # the config with the group's static values set
     batched: dict[str, np.ndarray]   # {traced axis: [n, ...]} values, in the field's dtype
     agent_bytes: int                 # one agent's estimated peak (memory.trace)
-    outputs: dict[str, jax.ShapeDtypeStruct]  # one agent's flattened metrics
+    outputs: dict[str, jax.ShapeDtypeStruct]  # one agent's flattened metrics (and kept parts)
     label: str                       # its static values, for messages ("num_steps=1000, criterion=2")
+    skeleton: Any = None             # one agent's kept parts, nested (state dicts of ShapeDtypeStructs)
 
 
 def _groups(config: Any, rows: _Rows, static_names: list[str], traced_names: list[str], one, bar) -> list[_Group]:
@@ -157,8 +159,29 @@ def _groups(config: Any, rows: _Rows, static_names: list[str], traced_names: lis
             peak, shapes = memory.trace(one, cfg, {n: v[0] for n, v in batched.items()}, rows.keys[idx[0]])
         label = ", ".join(f"{n}={fields.label(rows.vals[n][idx[0]])}" for n in static_names
                           if np.ndim(rows.vals[n][idx[0]]) == 0)
-        out.append(_Group(idx, cfg, batched, peak, _flatten(shapes, leaf=lambda x: x), label))
+        out.append(_Group(idx, cfg, batched, peak, _flatten(shapes, leaf=lambda x: x), label,
+                          shapes.get(agents_of.KEY) if isinstance(shapes, Mapping) else None))
     return out
+
+
+def _agent_skeleton(groups: list[_Group]) -> Any:
+    """The kept parts' structure, the same in every group: one ``[N, ...]`` array per leaf."""
+    first = groups[0].skeleton
+    agents_of.check_names(first)
+    shape = lambda sk: [(p, tuple(x.shape), str(x.dtype)) for p, x in agents_of.leaves(sk)]
+    for g in groups[1:]:
+        if shape(g.skeleton) != shape(first):
+            raise ValueError(f"argument 'keep': the kept parts differ in structure or shape between the static "
+                             f"groups '{groups[0].label}' and '{g.label}' (a static axis changes the agent); sweep "
+                             "them separately")
+    return first
+
+
+def _split_agents(metrics: dict[str, np.ndarray], skeleton: Any) -> dict[str, Any]:
+    """Takes the kept parts' arrays out of ``metrics``: ``{part: state dict of [N, ...] arrays}``."""
+    prefix = agents_of.KEY + "."
+    flat = {k[len(prefix):]: metrics.pop(k) for k in list(metrics) if k.startswith(prefix)}
+    return agents_of.unflatten(skeleton, flat)
 
 
 def _allocate(groups: list[_Group], N: int) -> dict[str, np.ndarray]:
@@ -209,6 +232,7 @@ def sweep(
     restart: bool = False,
     progress: bool = False,
     pad_to: int | None = None,
+    keep: Sequence[str] | None = None,
 ) -> SweepResult:
     """Runs ``run(config', key)`` for every (grid point, seed) and returns one labelled table.
 
@@ -257,6 +281,11 @@ def sweep(
       pad_to: run every compiled call at exactly this width, padding with copies of the last agent:
         an agent re-run alone at its original chunk width runs the same program, so it matches its
         row bitwise for the deep learners too (``ecjax rerun``).
+      keep: parts of each agent's final state to return (``("params",)``; :mod:`ecjax.sweeps.agents`):
+        fields of the state the learner declares (``agents.declare(train, state=train_state)``), or,
+        for a ``run`` that declares none, metrics, which then leave the table.  They come back as
+        ``result.agents``, ``{part: state dict of [N, ...] arrays}`` aligned with the rows, through
+        chunks, devices and ``resume`` as the metrics do.
 
     Returns:
       A :class:`SweepResult` with one row per (grid point, seed), grid points in
@@ -270,6 +299,7 @@ def sweep(
     g = as_grid(grid)
     _check_options(run, g, progress=progress, resume=resume, step_axes=step_axes, batch_size=batch_size,
                    chunk_size=chunk_size, common_random_numbers=common_random_numbers, split_axes=split_axes)
+    keep = agents_of.check_keep(keep)
     n_seeds = _seed_count(seeds)
     mesh = _mesh(devices)
     # Every process of a multi-process sweep must plan the same chunks: process 0's budget is used.
@@ -286,31 +316,37 @@ def sweep(
     static_names = [n for n in g.names if fields.is_static(config, n) or n in split_axes]
     traced_names = [n for n in g.names if n not in static_names]
 
+    learner = agents_of.kept(run, keep) if keep else run
+
     def one(c, vals, key_data):
         for n, v in vals.items():
             c = fields.replace(c, n, v)
-        return run(c, jax.random.wrap_key_data(key_data))
+        return learner(c, jax.random.wrap_key_data(key_data))
 
     bar = Progress(N, name or "sweep", show=distributed.is_writer()) if progress else None
     groups = _groups(config, rows, static_names, traced_names, one, bar)
+    skeleton = _agent_skeleton(groups) if keep else None
     host = _host_bytes(groups, g, N)
     memory.check_host("the sweep's rows and results", host, budget, N)
     store = None if resume is None else _chunk_store(
         resume, restart, fingerprint(run, config, g.describe(), seeds_arr, {
             "common_random_numbers": list(common_random_numbers), "split_axes": list(split_axes),
-            "batch_size": batch_size, "chunk_size": chunk_size, "devices": 1 if mesh is None else mesh.size}))
+            "batch_size": batch_size, "chunk_size": chunk_size, "devices": 1 if mesh is None else mesh.size,
+            # only when set, so that the chunks of a sweep that keeps nothing resume as before
+            **({"keep": list(keep), "agents": agents_of.source(run)} if keep else {})}))
     metrics = _allocate(groups, N)
     runner = _Runner(one, mesh, store, bar, budget - host, budget, batch_size, chunk_size, pad_to, rows.keys, metrics)
     for gi, group in enumerate(groups):
         runner.run_group(gi, group, len(groups))
     if bar is not None:
         bar.close()
+    kept = _split_agents(metrics, skeleton) if keep else {}
     timing = {"compile_s": runner.compile_s, "run_s": runner.run_s, "wall_s": time.perf_counter() - t0,
               "chunks": runner.chunks, "chunks_run": runner.chunks_run, "memory_budget": budget,
               "host_bytes": host, "calls": runner.plan}
     return SweepResult(grid=g, axes=rows.vals, seeds=rows.seeds, key_hash=rows.hashes, metrics=metrics,
                        step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()}, timing=timing,
-                       name=name, axis_index=rows.index, curves=metrics_of.curves_of(run))
+                       name=name, axis_index=rows.index, curves=metrics_of.curves_of(run), agents=kept)
 
 
 def _check_pad_to(pad_to, mesh) -> None:
