@@ -41,11 +41,11 @@ import numpy as np
 
 # ------------------------------------------------------------------------------------------ registry
 def _cliff_qlearning(settings: dict[str, Any]):
-    from ecjax.envs.cliff import t_cliff_walking
+    from ecjax.envs.cliff import DEFAULT_LAYOUT, t_cliff_walking
     from ecjax.tabular import qlearning
 
     kw = dict(settings)
-    mdp, _ = t_cliff_walking(gamma=float(kw.pop("gamma", 0.99)))
+    mdp, _ = t_cliff_walking(gamma=float(kw.pop("gamma", 0.99)), layout=kw.pop("layout", DEFAULT_LAYOUT))
     return qlearning.train, qlearning.qlearning_config(mdp, **kw)
 
 
@@ -84,7 +84,7 @@ EXPERIMENTS: dict[str, Callable[[dict[str, Any]], tuple[Callable, Any]]] = {
     "ddpg": _ddpg,                         # σ-DDPG on a Brax task or a toy task
 }
 KEYS: dict[str, Callable[[], list[str]]] = {
-    "cliff-qlearning": _keys("ecjax.tabular.qlearning", "QLearningConfig", ("gamma",), ("mdp",)),
+    "cliff-qlearning": _keys("ecjax.tabular.qlearning", "QLearningConfig", ("gamma", "layout"), ("mdp",)),
     "ddqn": _keys("ecjax.deep.ddqn", "DDQNConfig", ("env_kwargs",), ("env_params", "env_name")),
     "ddpg": _keys("ecjax.deep.ddpg", "DDPGConfig", ("backend", "env_kwargs"), ("env_name",)),
 }
@@ -412,6 +412,130 @@ def cmd_rerun(args) -> int:
     return 0
 
 
+def _saved_agent(path: str, row: int):
+    """A stored row's config, rebuilt as ``rerun`` does, and its agent: ``(config, agent, label)``.
+
+    The agent is the row's kept parts (``--keep``), and for a tabular sweep its ``q`` and ``q_alpha``
+    from the table where they were not kept.  Only the parts the learner's policy reads are parsed.
+    """
+    from ecjax import play
+    from ecjax.sweeps import fields, load
+
+    p = Path(path)
+    if not (p / "metadata.json").is_file():
+        raise ValueError(f"argument RESULTS_DIR: {p} is not a results folder (no metadata.json)")
+    try:  # read unverified only to choose the parts to parse; load() below verifies everything first
+        meta = json.loads((p / "metadata.json").read_bytes())
+    except ValueError as e:
+        raise ValueError(f"argument RESULTS_DIR: {p}/metadata.json is not readable JSON ({e})") from None
+    spec = meta.get("cli") if isinstance(meta, dict) else None
+    if not isinstance(spec, dict):
+        raise ValueError(f"argument RESULTS_DIR: {p} was not written by 'ecjax sweep' (no 'cli' metadata); in code, "
+                         "play a loaded agent with ecjax.play and its config")
+    _, cfg, g = build(spec)
+    fam = play.family(cfg)
+    kept = (meta.get("agents") or {}).get("parts") or {}
+    res = load(p, agents=[n for n in (*fam.needs, "q_alpha") if n in kept])
+    if res.metadata.get("cli") != spec:
+        raise ValueError(f"argument RESULTS_DIR: {p} changed while it was read; read it again")
+    if isinstance(row, bool) or not 0 <= row < len(res):
+        raise ValueError(f"argument --row must lie in [0, {len(res) - 1}]; got {row}")
+    agent = {k: res.metrics[k][row] for k in (*fam.needs, "q_alpha") if k in res.metrics}
+    agent.update(res.agent(row) if res.agents else {})
+    label = ", ".join(f"{k}={v[row]}" for k, v in res.id_columns().items())
+    return fields.at(cfg, g, row // spec["seeds"]), agent, label
+
+
+def cmd_eval(args) -> int:
+    from ecjax import play
+    from ecjax.sweeps.stats import ci90
+
+    compilation_cache(args.no_cache)
+    _check_counts(args, ("episodes", "max_steps"))
+    cfg, agent, label = _saved_agent(args.results, args.row)
+    fam = play.family(cfg)
+    levels = args.beta if args.beta is not None else [play.default_explore(cfg)]
+    for x in levels:  # every level checked before the first is played
+        play.check(cfg, agent, x, name="argument --beta")
+    print(f"{args.results} row {args.row} ({label}): {fam.name}, {args.episodes} test episodes per "
+          f"{fam.symbol}, seed {args.seed}; mean ± 90% t-interval over episodes")
+    for i, x in enumerate(levels):
+        out = play.evaluate(cfg, agent, x, episodes=args.episodes, seed=args.seed, max_steps=args.max_steps)
+        if i == 0:
+            print(f"scale: {out['scale']}")
+        mean, half = ci90(out["score"])
+        cut = int((~out["ended"]).sum())
+        print(f"{fam.symbol} = {x:g}: {mean:.4g} ± {half:.2g}" + (f" (exact {out['exact']:.4g})" if "exact" in out
+              else "") + (f"; {cut} of {args.episodes} episodes cut at the step limit" if cut else ""))
+    return 0
+
+
+def cmd_render(args) -> int:
+    from ecjax import play, render
+    from ecjax.sweeps.store import save_bytes
+
+    compilation_cache(args.no_cache)
+    _check_counts(args, ("steps",))
+    if not args.fps > 0:
+        raise ValueError(f"argument --fps must be > 0; got {args.fps}")
+    cfg, agent, label = _saved_agent(args.results, args.row)
+    fam = play.family(cfg)
+    x = args.beta if args.beta is not None else play.default_explore(cfg)
+    play.check(cfg, agent, x, name="argument --beta")
+    kind = "html" if fam.name == "ddpg" else "frames"
+    out = render.check_path(args.out or Path(args.results) / f"render_row{args.row}{'.html' if kind == 'html' else '.gif'}",
+                            (".html",) if kind == "html" else (".gif", ".png"))
+    if kind == "frames":
+        _frames(cfg, fam, agent, args)  # refuses an env without a picture before anything is played
+    ro = play.rollout(cfg, agent, x, seed=args.seed, steps=args.steps)
+    if kind == "html":
+        data = render.brax_html(cfg.env, ro["first"], ro["state"]).encode()
+    else:
+        data = render.image_bytes(_frames(cfg, fam, agent, args, ro), out.suffix, fps=args.fps)
+    save_bytes(data, out)
+    print(f"{args.results} row {args.row} ({label}): {len(ro['reward'])} steps at {fam.symbol} = {x:g}, score "
+          f"{float(np.sum(ro['reward'])):.4g} -> {out}")
+    return 0
+
+
+def _check_counts(args, names: tuple[str, ...]) -> None:
+    """``--seed`` in [0, 2**32) and the given options positive integers (or unset), before any work."""
+    if not 0 <= args.seed < 2**32:
+        raise ValueError(f"argument --seed must lie in [0, 2**32); got {args.seed}")
+    for n in names:
+        v = getattr(args, n)
+        if v is not None and v < 1:
+            raise ValueError(f"argument --{n.replace('_', '-')} must be a positive integer; got {v}")
+
+
+def _frames(cfg, fam, agent, args, ro=None):
+    """The episode's frames (or, without ``ro``, only the check that this env can be drawn)."""
+    from ecjax import render
+
+    if fam.name == "ddqn" and cfg.env_name.endswith("-MinAtar"):
+        return None if ro is None else render.minatar_frames(ro["obs"])
+    if fam.name == "ddqn" and cfg.env_name != "T-Cliff-Walking":
+        raise ValueError(f"argument RESULTS_DIR: {cfg.env_name} has no picture here; ecjax render draws MinAtar "
+                         "games, T-Cliff-Walking and Brax tasks")
+    layout = _cliff_layout(args.results)
+    mdp = cfg.env.mdp if fam.name == "ddqn" else cfg.mdp
+    if ro is None:
+        return render.grid_frames(layout, [], np.asarray(mdp.terminal))
+    states = np.argmax(ro["obs"], -1) if fam.name == "ddqn" else ro["state"]
+    return render.grid_frames(layout, states, np.asarray(mdp.terminal), goal=layout.goal, start=layout.start)
+
+
+def _cliff_layout(path: str):
+    """The T-Cliff-Walking layout of a stored sweep, rebuilt from its settings."""
+    from ecjax.envs.cliff import DEFAULT_LAYOUT, t_cliff_walking
+
+    spec = json.loads((Path(path) / "metadata.json").read_bytes())["cli"]
+    settings = spec["settings"]
+    if spec["experiment"] == "cliff-qlearning":
+        return t_cliff_walking(gamma=float(settings.get("gamma", 0.99)), layout=settings.get("layout", DEFAULT_LAYOUT))[1]
+    return t_cliff_walking(**(settings.get("env_kwargs") or {}))[1]
+
+
 def _agent_mismatches(path: str, row: int, res) -> list[str]:
     """The kept parts' leaves of a re-run agent that differ from the stored agent of ``row``."""
     from ecjax.sweeps import agents, load
@@ -425,6 +549,30 @@ def _agent_mismatches(path: str, row: int, res) -> list[str]:
             if got is None or np.shape(got) != np.shape(want) or not np.array_equal(got, want, equal_nan=True):
                 out.append(f"agents {part}.{'.'.join(leaf)}")
     return out
+
+
+def _agent_parsers(sub) -> None:
+    """``eval`` and ``render``: a saved agent's test episodes, and one episode drawn."""
+    for name, fn, text in (("eval", cmd_eval, "test episodes of a saved agent (sweep --keep): mean and a CI"),
+                           ("render", cmd_render, "one episode of a saved agent as a GIF/PNG strip or Brax HTML")):
+        e = sub.add_parser(name, help=text)
+        e.add_argument("results", metavar="RESULTS_DIR")
+        e.add_argument("--row", type=int, required=True)
+        e.add_argument("--beta", type=float, nargs="+" if name == "eval" else None, default=None,
+                       help="test exploration: ε for α-DDQN (default eval_eps), σ' for σ-DDPG (default 0), β of "
+                            "the mixture π^β(π̂, π0) for tabular agents (default 0)" + ("; several allowed"
+                                                                                     if name == "eval" else ""))
+        e.add_argument("--seed", type=int, default=0, help="the test episodes' seed")
+        e.add_argument("--no-cache", action="store_true", help="do not use the persistent compilation cache")
+        if name == "eval":
+            e.add_argument("--episodes", type=int, default=100)
+            e.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many steps")
+        else:
+            e.add_argument("--steps", type=int, default=None, help="at most this many steps (default the time limit)")
+            e.add_argument("--out", default=None, help="a .gif or .png (frames) or .html (Brax) file; default "
+                           "RESULTS_DIR/render_rowN.gif (.html)")
+            e.add_argument("--fps", type=float, default=8.0, help="GIF frames per second")
+        e.set_defaults(fn=fn)
 
 
 def main(argv=None) -> int:
@@ -476,6 +624,7 @@ def main(argv=None) -> int:
     r.add_argument("--row", type=int, required=True)
     r.add_argument("--no-cache", action="store_true", help="do not use the persistent compilation cache")
     r.set_defaults(fn=cmd_rerun)
+    _agent_parsers(sub)
     args = p.parse_args(argv)
     try:
         return args.fn(args)

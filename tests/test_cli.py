@@ -103,6 +103,7 @@ def test_show_and_plot(swept, capsys):
     (["sweep", "cliff-qlearning", "--grid", "num_steps=1000.5"], "num_steps"),
     # unknown keys list the valid ones (a dataclass TypeError before)
     (["sweep", "cliff-qlearning", "--set", "bogus=1"], "valid keys: alpha"),
+    (["sweep", "cliff-qlearning", "--set", "layout=nope"], "'layout' must be one of"),
     (["sweep", "cliff-qlearning", "--set", "lr=[1,2]"], "lr"),
     (["sweep", "cliff-qlearning", "--budget", "inf"], "memory_budget"),
     (["sweep", "cliff-qlearning", "--budget", "1e400GB"], "memory_budget"),
@@ -218,3 +219,71 @@ def test_resume_and_restart_from_the_command_line(tiny, capsys):
     assert "different sweep" in err and "--restart" in err and err.count("\n") == 1
     assert cli.main(changed + ["--restart"]) == 0 and "4 of 4 chunks run" in capsys.readouterr().out
     assert load(out / "res").metadata["cli"]["settings"]["num_steps"] == 2000
+
+
+def test_eval_plays_a_stored_tabular_agent_at_the_learner_own_exact_values(swept, capsys):
+    from ecjax import play
+
+    rows = load(swept / "s", agents=False)
+    row = int(np.flatnonzero((rows.axes["criterion"] == 2) & (rows.axis_index["alpha"] == 1))[0])  # Surrogate, α 0.3
+    cfg, agent, _ = cli._saved_agent(str(swept / "s"), row)  # q and q_alpha from the table (nothing kept)
+    for beta, curve in ((0.0, "v_greedy"), (0.3, "v_mix")):  # the learner's exact evaluation at its last point
+        out = play.evaluate(cfg, agent, beta, episodes=2)
+        np.testing.assert_allclose(out["exact"], rows.metrics[curve][row][-1], rtol=1e-9)
+    assert cli.main(["eval", str(swept / "s"), "--row", str(row), "--beta", "0", "0.3", "--episodes", "20"]) == 0
+    out = capsys.readouterr().out
+    assert "β = 0:" in out and "β = 0.3:" in out and "(exact " in out and "scale: discounted return" in out
+
+
+def test_render_draws_a_stored_tabular_agent_episode(swept, tmp_path, capsys):
+    from PIL import Image
+
+    out = tmp_path / "e.gif"
+    assert cli.main(["render", str(swept / "s"), "--row", "4", "--steps", "12", "--fps", "10", "--out", str(out)]) == 0
+    steps = int(capsys.readouterr().out.split(": ")[1].split(" steps")[0])
+    gif = Image.open(out)
+    shown = 0  # Pillow merges repeated frames into one longer frame: count them by their time on screen
+    for i in range(gif.n_frames):
+        gif.seek(i)
+        shown += gif.info["duration"]
+    assert 1 <= steps <= 12 and shown == (steps + 1) * 100  # 10 frames per second: the first state, then each step
+    assert cli.main(["render", str(swept / "s"), "--row", "4", "--steps", "5", "--out", str(tmp_path / "e.png")]) == 0
+    assert Image.open(tmp_path / "e.png").size[1] == 80  # a strip of the 4 x 12 grid's frames
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["eval", "{d}", "--row", "99"], "argument --row must lie in [0, 17]"),
+    (["eval", "{d}", "--row", "0", "--beta", "2"], "argument --beta (β) must be a number in [0, 1]"),
+    (["eval", "{d}", "--row", "0", "--episodes", "0"], "argument --episodes must be a positive integer"),
+    (["eval", "{d}", "--row", "0", "--seed", "-1"], "argument --seed must lie in [0, 2**32)"),
+    (["render", "{d}", "--row", "0", "--out", "{t}/x.html"], "must end in one of ['.gif', '.png']"),
+    (["render", "{d}", "--row", "0", "--out", "{t}/no/x.gif"], "does not exist"),
+    (["render", "{d}", "--row", "0", "--fps", "0"], "argument --fps must be > 0"),
+    (["eval", "{t}", "--row", "0"], "is not a results folder"),
+])
+def test_eval_and_render_refuse_bad_input_in_one_line(swept, tmp_path, capsys, argv, match):
+    argv = [a.format(d=swept / "s", t=tmp_path) for a in argv]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert match in err and err.count("\n") == 1, err
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+@pytest.mark.slow
+def test_a_ddqn_sweep_keeps_its_agents_and_rerun_eval_and_render_use_them(tmp_path, capsys):
+    from PIL import Image
+
+    argv = ["sweep", "ddqn", "--set", "env=T-Cliff-Walking", "--set", "num_steps=400", "--set", "eval_every=200",
+            "--set", "learning_starts=100", "--set", "buffer_size=400", "--set", "eval_envs=1", "--set",
+            "eval_steps=20", "--grid", "criterion=0,1", "--seeds", "2", "--keep", "params", "--name", "d", "--out",
+            str(tmp_path), "--quiet"]
+    assert cli.main(argv) == 0
+    res = load(tmp_path / "d")
+    assert res.agents["params"]["params"]["Dense_0"]["kernel"].shape[0] == 4 and not any("params" in m for m in res.metrics)
+    assert cli.main(["rerun", str(tmp_path / "d"), "--row", "3"]) == 0  # the kept agent is compared too
+    assert cli.main(["eval", str(tmp_path / "d"), "--row", "3", "--episodes", "4", "--beta", "0.001", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "identical" in out and "ε = 0.001:" in out and "ε = 1:" in out and "T-Cliff-Walking" in out
+    assert cli.main(["render", str(tmp_path / "d"), "--row", "3", "--steps", "10", "--out", str(tmp_path / "r.png")]) == 0
+    assert "10 steps at ε = 0.001" in capsys.readouterr().out  # a barely trained agent: no episode ends in 10
+    assert Image.open(tmp_path / "r.png").size == (11 * (240 + 4) - 4, 80)  # the start and 10 steps, side by side

@@ -521,32 +521,38 @@ def evaluate(cfg: DDPGConfig, ts: TrainState, key) -> dict[str, jax.Array]:
     episodes early in training cost little).  Returns ``mean [1+B]`` (NaN where no episode ended)
     and ``episodes [1+B]``.
     """
-    actor_net, _ = networks(cfg)
     levels = jnp.concatenate([jnp.zeros(1, jnp.float32), jnp.reshape(cfg.test_sigmas, (-1,))])
     L, E = levels.shape[0], cfg.eval_envs
+    score, ended = _episodes(cfg, ts.actor, ts.obs_stats, key, jnp.repeat(levels, E)[:, None], cfg.eval_steps)
+    total = jnp.where(ended, score, 0.0).reshape(L, E).sum(-1)
+    count = ended.reshape(L, E).sum(-1)
+    return {"mean": jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan), "episodes": count}
+
+
+def _episodes(cfg: DDPGConfig, actor, obs_stats, key, sig, steps: int):
+    """One fresh episode per row of ``sig [n, 1]`` (its noise std σ'), μ + N(0, σ'²) clipped, for at most
+    ``steps`` steps; the loop stops once every episode has ended.  Returns ``(score [n], ended [n])``."""
+    actor_net, _ = networks(cfg)
+    n = sig.shape[0]
     k_reset, k_run = jax.random.split(key)
-    sig = jnp.repeat(levels, E)[:, None]
 
     def running(carry):
         i, _, _, _, ended = carry
-        return (i < cfg.eval_steps) & ~jnp.all(ended)
+        return (i < steps) & ~jnp.all(ended)
 
     def step(carry):
         i, state, t, score, ended = carry
-        mu = actor_net.apply(ts.actor, normalize(ts.obs_stats, state.obs))
+        mu = actor_net.apply(actor, normalize(obs_stats, state.obs))
         a = perturb(mu, sig * jax.random.normal(jax.random.fold_in(k_run, i), mu.shape, mu.dtype))
         nxt, t, terminated, truncated = _step_envs(cfg, state, t, a)
         # An ended episode's env keeps stepping (its state is never used again); its score is frozen.
         score = jnp.where(ended, score, score + nxt.reward)
         return i + 1, nxt, t, score, ended | terminated | truncated
 
-    z = jnp.zeros(L * E, jnp.float32)
-    carry = (jnp.zeros((), jnp.int32), _reset(cfg, k_reset, L * E), jnp.zeros(L * E, jnp.int32), z,
-             jnp.zeros(L * E, bool))
+    carry = (jnp.zeros((), jnp.int32), _reset(cfg, k_reset, n), jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.float32),
+             jnp.zeros(n, bool))
     _, _, _, score, ended = jax.lax.while_loop(running, step, carry)
-    total = jnp.where(ended, score, 0.0).reshape(L, E).sum(-1)
-    count = ended.reshape(L, E).sum(-1)
-    return {"mean": jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan), "episodes": count}
+    return score, ended
 
 
 # ----------------------------------------------------------------------------------------------- train
@@ -641,3 +647,38 @@ metrics.declare(train, steps="steps",
 def policy(cfg: DDPGConfig, ts: TrainState, obs: jax.Array) -> jax.Array:
     """The learned mean action μ(obs) (observations normalised as in training), ``[..., d]``."""
     return networks(cfg)[0].apply(ts.actor, normalize(ts.obs_stats, obs))
+
+
+# ----------------------------------------------------------------------------------- a trained agent
+def play(cfg: DDPGConfig, actor, obs_stats, key, episodes: int, sigma, max_steps: int | None = None
+         ) -> dict[str, jax.Array]:
+    """``episodes`` fresh episodes of μ + N(0, σ'²) (``sigma`` = σ'; 0 is the paper's noise-free test), one
+    per env, each to its end or the time limit (``max_steps``, default ``max_episode_steps``).
+
+    ``actor`` and ``obs_stats`` are the final state's parts (a kept ``obs_stats`` state dict is turned
+    back into :class:`RunningStats`).  Returns ``score [episodes]`` and ``ended [episodes]``.
+    """
+    stats = obs_stats if isinstance(obs_stats, RunningStats) else RunningStats(**obs_stats)
+    sig = jnp.full((episodes, 1), sigma, jnp.float32)
+    return dict(zip(("score", "ended"), _episodes(cfg, actor, stats, key, sig, max_steps or cfg.max_episode_steps)))
+
+
+def rollout(cfg: DDPGConfig, actor, obs_stats, key, sigma, steps: int) -> dict[str, Any]:
+    """One episode of μ + N(0, σ'²), recorded: ``state`` (the task's states after each step, a pytree of
+    ``[steps, ...]``; a Brax state's ``pipeline_state`` is what ``brax.io.html`` draws), ``first`` (the
+    reset state), ``reward [steps]`` and ``done [steps]``; what follows the first ``done`` is not the episode."""
+    stats = obs_stats if isinstance(obs_stats, RunningStats) else RunningStats(**obs_stats)
+    actor_net, _ = networks(cfg)
+    k_reset, k_run = jax.random.split(key)
+    first = _reset(cfg, k_reset, 1)
+
+    def step(carry, i):
+        state, t = carry
+        mu = actor_net.apply(actor, normalize(stats, state.obs))
+        a = perturb(mu, sigma * jax.random.normal(jax.random.fold_in(k_run, i), mu.shape, mu.dtype))
+        nxt, t, terminated, truncated = _step_envs(cfg, state, t, a)
+        unbatched = jax.tree.map(lambda x: x[0], nxt)
+        return (nxt, t), {"state": unbatched, "reward": nxt.reward[0], "done": (terminated | truncated)[0]}
+
+    _, out = jax.lax.scan(step, (first, jnp.zeros(1, jnp.int32)), jnp.arange(steps))
+    return {**out, "first": jax.tree.map(lambda x: x[0], first)}

@@ -450,3 +450,54 @@ metrics.declare(train, steps="steps",
 def q_values(cfg: DDQNConfig, params, obs) -> jax.Array:
     """``q(obs, · | params)``, ``[..., A]``: e.g. the greedy actions of a trained agent."""
     return network(cfg).apply(params, obs)
+
+
+# ----------------------------------------------------------------------------------- a trained agent
+def play(cfg: DDQNConfig, params, key, episodes: int, eps, max_steps: int | None = None) -> dict[str, jax.Array]:
+    """``episodes`` fresh episodes of the ε-greedy agent (``eps`` towards π0, as in training), one per env,
+    each played to its end (the game's, or the time limit ``env_params.max_steps_in_episode``).
+
+    Unlike :func:`evaluate` (a fixed budget of steps, every episode finished in it counted), every
+    episode counts once, short or long.  Returns ``score [episodes]`` (undiscounted), ``length
+    [episodes]`` and ``ended [episodes]`` (False only where ``max_steps`` cut an episode first).
+    """
+    net = network(cfg)
+    cap = int(max_steps if max_steps is not None else cfg.env_params.max_steps_in_episode)
+    k_reset, k_run = jax.random.split(key)
+    obs, env_state = jax.vmap(cfg.env.reset, (0, None))(jax.random.split(k_reset, episodes), cfg.env_params)
+
+    def running(carry):
+        return (carry[0] < cap) & ~jnp.all(carry[-1])
+
+    def step(carry):
+        i, obs, env_state, score, length, ended = carry
+        k_explore, k_env = jax.random.split(jax.random.fold_in(k_run, i))
+        a = explore(cfg, k_explore, net.apply(params, obs), eps)[2]
+        obs, env_state, r, terminated, truncated, _ = _env_step(cfg, k_env, env_state, a)
+        # an ended episode's env goes on (gymnax resets it); its score and length are frozen
+        return (i + 1, obs, env_state, score + jnp.where(ended, 0.0, r), length + (~ended).astype(jnp.int32),
+                ended | terminated | truncated)
+
+    carry = (jnp.zeros((), jnp.int32), obs, env_state, jnp.zeros(episodes, jnp.float32),
+             jnp.zeros(episodes, jnp.int32), jnp.zeros(episodes, bool))
+    _, _, _, score, length, ended = jax.lax.while_loop(running, step, carry)
+    return {"score": score, "length": length, "ended": ended}
+
+
+def rollout(cfg: DDQNConfig, params, key, eps, steps: int) -> dict[str, jax.Array]:
+    """One episode of the ε-greedy agent, recorded: ``obs [steps + 1, *obs]`` (the first, then each step's
+    s', the observation that ended it), ``reward [steps]``, ``done [steps]``; what follows the first
+    ``done`` is another episode's (cut it on the host)."""
+    net = network(cfg)
+    k_reset, k_run = jax.random.split(key)
+    obs, env_state = jax.vmap(cfg.env.reset, (0, None))(k_reset[None], cfg.env_params)
+
+    def step(carry, i):
+        obs, env_state = carry
+        k_explore, k_env = jax.random.split(jax.random.fold_in(k_run, i))
+        a = explore(cfg, k_explore, net.apply(params, obs), eps)[2]
+        obs, env_state, r, terminated, truncated, s_next = _env_step(cfg, k_env, env_state, a)
+        return (obs, env_state), {"obs": s_next[0], "reward": r[0], "done": (terminated | truncated)[0]}
+
+    _, out = jax.lax.scan(step, (obs, env_state), jnp.arange(steps))
+    return {**out, "obs": jnp.concatenate([obs, out["obs"]])}

@@ -149,6 +149,16 @@ def _with(config: Any, names: list[str], values: list[Any]) -> Any:
     return config
 
 
+def at(config: Any, grid: Grid, point: int) -> Any:
+    """The config of grid point ``point`` (product order): what a sweep gives that point's agents, each
+    axis' value prepared (:func:`prepare`) and cast to its field as the sweep casts it."""
+    g = prepare(config, grid)
+    if isinstance(point, bool) or not isinstance(point, (int, np.integer)) or not 0 <= point < g.size:
+        raise ValueError(f"argument 'point' must be an integer in [0, {g.size - 1}]; got {point!r}")
+    pts = g.points()
+    return _with(config, list(g.names), [pts[n][point] for n in g.names])
+
+
 def validate(config: Any, grid: Grid) -> None:
     """Runs ``config.check()`` (if the config has one) on the grid's values, before any work.
 

@@ -181,6 +181,13 @@ def _atomic_write(path: Path, write) -> None:
     _fsync_dir(path.parent)
 
 
+def save_bytes(data: bytes, path: str | os.PathLike) -> Path:
+    """Writes ``data`` to ``path`` atomically: the file is the old one or the new one whole, never a part."""
+    path = Path(path)
+    _atomic_write(path, lambda f: f.write(data))
+    return path
+
+
 def save_json(obj: Any, path: str | os.PathLike) -> Path:
     """Writes ``obj`` as JSON to ``path`` atomically (for benchmark records and the like)."""
     path = Path(path)
