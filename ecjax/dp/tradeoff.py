@@ -41,7 +41,7 @@ class TradeoffConfig:
     Attributes:
       mdp: the MDP (a broadcast leaf).
       pi0: ``[S, A]`` the exploration policy.
-      alpha: scalar α in [0, 1] (grid axis).
+      alpha: α in [0, 1], a scalar or a state map ``[S]`` (grid axis).
       delta: perturbation size δ >= 0 (grid axis).
       num_random: random perturbations per agent (static).
       num_beta: points on the β grid of the improvement curve (static).
@@ -58,8 +58,6 @@ class TradeoffConfig:
 
     def check(self) -> None:
         al.check_alpha_inputs(self.mdp, self.alpha, self.pi0)
-        if np.shape(self.alpha) != ():
-            raise ValueError(f"argument 'alpha' of the tradeoff study must be a scalar; got shape {np.shape(self.alpha)}")
         _checks.check_range("delta", self.delta, 0.0, np.inf)
         _checks.check_positive_int("num_random", self.num_random)
         _checks.check_positive_int("num_beta", self.num_beta, minimum=2)
@@ -122,8 +120,9 @@ def measure_tradeoff(cfg: TradeoffConfig, key: jax.Array) -> dict[str, jax.Array
     (u_worst, gap_worst), _ = jax.lax.scan(flip, (u_best, jnp.max(gaps_c)), order)
     _, v_mix_worst = _gap(cfg, v_alpha, u_worst)
 
-    # Improvement: acting with π^β(π*_α, π0) for β in [0, α].
-    betas = alpha * jnp.linspace(0.0, 1.0, cfg.num_beta, dtype=mdp.r.dtype)
+    # Improvement: acting with π^β(π*_α, π0) for β in [0, α] (β(s) = k α(s) / (K-1) for a map).
+    fractions = jnp.linspace(0.0, 1.0, cfg.num_beta, dtype=mdp.r.dtype)
+    betas = alpha * fractions if jnp.ndim(alpha) == 0 else fractions[:, None] * alpha[None, :]
     v_beta = jax.vmap(lambda b: al.mixture_value(mdp, sol.pi, b, cfg.pi0))(betas)
 
     return {
