@@ -158,7 +158,8 @@ def main(argv=None) -> Path:
     }
     fig = plot(res, alphas, deltas, args.gamma)
     out = save(res, args.name, config=config, root=args.out, figure=fig, overwrite=True,
-               extra={"experiment": "cliff_tradeoff", "layout": {"corridor": layout.corridor, "cells": layout.cells},
+               extra={"experiment": "cliff_tradeoff", "layout": {"name": layout.name, "barrier": layout.barrier,
+                                                                 "passage": layout.passage, "cells": layout.cells},
                       "summary": summary, "script_wall_s": time.perf_counter() - t0})
     print(f"{len(res)} agents ({args.alphas} α × {len(deltas)} δ × {args.seeds} seeds) in one sweep call: "
           f"compile {res.timing['compile_s']:.1f}s, run {res.timing['run_s']:.1f}s")

@@ -78,7 +78,7 @@ CASES = [
  ("sigma_optimal num_nodes", lambda: sg.sigma_optimal(pe.no_improvement_continuous(), sg.action_grid(-8, 8, 5), 0.1, num_nodes=0), "num_nodes"),
  # --- envs
  ("t_cliff_walking gamma", lambda: cliff.t_cliff_walking(gamma=1.0), "gamma"),
- ("t_cliff_walking corridor", lambda: cliff.t_cliff_walking(corridor=(0, 8)), "corridor"),
+ ("t_cliff_walking layout", lambda: cliff.t_cliff_walking(layout="nope"), "layout"),
  ("t_cliff_walking green_cols", lambda: cliff.t_cliff_walking(green_cols=(99,)), "green_cols"),
  ("tight_sensitivity delta", lambda: pe.tight_sensitivity(delta=-1.0), "delta"),
  ("control.make name", lambda: control.make("hopper_typo"), "env"),

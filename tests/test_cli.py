@@ -287,3 +287,19 @@ def test_a_ddqn_sweep_keeps_its_agents_and_rerun_eval_and_render_use_them(tmp_pa
     assert cli.main(["render", str(tmp_path / "d"), "--row", "3", "--steps", "10", "--out", str(tmp_path / "r.png")]) == 0
     assert "10 steps at ε = 0.001" in capsys.readouterr().out  # a barely trained agent: no episode ends in 10
     assert Image.open(tmp_path / "r.png").size == (11 * (240 + 4) - 4, 80)  # the start and 10 steps, side by side
+
+
+@pytest.mark.slow
+def test_a_brax_ddpg_agent_renders_as_brax_html(tmp_path, capsys):
+    argv = ["sweep", "ddpg", "--set", "env=inverted_pendulum", "--set", "num_steps=200", "--set", "eval_every=100",
+            "--set", "learning_starts=64", "--set", "buffer_size=200", "--set", "eval_envs=1", "--set", "eval_steps=20",
+            "--set", "max_episode_steps=20", "--seeds", "2", "--keep", "actor,obs_stats", "--name", "p", "--out",
+            str(tmp_path), "--quiet"]
+    assert cli.main(argv) == 0
+    assert cli.main(["eval", str(tmp_path / "p"), "--row", "1", "--episodes", "3"]) == 0
+    assert "σ' = 0:" in capsys.readouterr().out
+    assert cli.main(["render", str(tmp_path / "p"), "--row", "1", "--beta", "0.1"]) == 0
+    html = (tmp_path / "p" / "render_row1.html").read_text()
+    assert "Brax visualizer" in html and "var system" in html
+    assert cli.main(["render", str(tmp_path / "p"), "--row", "1", "--out", str(tmp_path / "x.gif")]) == 2
+    assert "must end in one of ['.html']" in capsys.readouterr().err

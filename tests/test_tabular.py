@@ -238,7 +238,8 @@ class TestBadInput:
 
 
 @pytest.mark.parametrize("argv, word", [(["--seeds", "1"], "--seeds"), (["--steps", "100", "--eval-every", "30"], "--eval-every"),
-                                        (["--lr", "0"], "--lr"), (["--name", "a/b"], "--name")])
+                                        (["--lr", "0"], "--lr"), (["--name", "a/b"], "--name"),
+                                        (["--layout", "nope"], "--layout")])
 def test_learning_study_refuses_bad_input_and_writes_nothing(tmp_path, capsys, argv, word):
     import sys
     from pathlib import Path
@@ -263,3 +264,34 @@ def test_learners_reach_the_exact_alpha_optimum_on_t_cliff_walking():
     for c in (1, 2):
         np.testing.assert_allclose(res.select(criterion=c).metrics["v_mix"][:, -1], v_alpha, atol=0.01)
     np.testing.assert_allclose(res.select(criterion=0).metrics["v_greedy"][:, -1], v_star, atol=1e-6)
+
+
+def test_a_float32_learner_on_a_float64_mdp_is_evaluated_in_float64():
+    """learner_dtype='float32': the float32 learner's trajectory, bit for bit, its policies evaluated in float64."""
+    mdp32, _ = t_cliff_walking(dtype=np.float32)
+    mdp64, lay = t_cliff_walking(dtype=np.float64)
+    base = dict(lr=0.1, num_steps=1_000, eval_every=500, max_episodes=1)
+    f32 = sweep(train, qlearning_config(mdp32, **base), grid(criterion=[0, 2]), seeds=2)
+    f64 = sweep(train, qlearning_config(mdp64, learner_dtype="float32", **base), grid(criterion=[0, 2]), seeds=2)
+    np.testing.assert_array_equal(f64.metrics["q"], f32.metrics["q"])
+    np.testing.assert_array_equal(f64.metrics["q_alpha"], f32.metrics["q_alpha"])
+    assert f64.metrics["q"].dtype == np.float32 and f64.metrics["v_greedy"].dtype == np.float64
+    pi0 = jnp.full((mdp64.num_states, 4), 0.25)
+    for i, c in enumerate(f64.axes["criterion"]):
+        q = f64.metrics["q_alpha" if crit.criterion_index(c) == crit.SURROGATE else "q"][i]
+        pi = bm.greedy_policy(jnp.asarray(q, jnp.float64))
+        want = al.mixture_value(mdp64, pi, jnp.full(mdp64.num_states, 0.3), pi0)[lay.start]
+        assert f64.metrics["v_mix"][i, -1] == pytest.approx(float(want), abs=1e-13)
+    assert 0 < np.max(np.abs(f64.metrics["v_mix"] - f32.metrics["v_mix"])) < 1e-4   # float32's own evaluation
+
+
+def test_learner_dtype_refused_without_64_bit_floats():
+    mdp, _ = t_cliff_walking(dtype=np.float32)
+    with pytest.raises(ValueError, match="'learner_dtype' must be one of"):
+        qlearning_config(mdp, learner_dtype="float16")
+    jax.config.update("jax_enable_x64", False)
+    try:
+        with pytest.raises(ValueError, match="argument 'learner_dtype' is 'float64', but JAX runs without 64-bit"):
+            qlearning_config(mdp, learner_dtype="float64")
+    finally:
+        jax.config.update("jax_enable_x64", True)

@@ -99,6 +99,9 @@ class QLearningConfig:
       max_successors: B, the largest support of any ``P(·|s, a)`` the sampler allows (static;
         :func:`qlearning_config` sets it from ``mdp``; a swept ``mdp.P`` must fit it).
       max_starts: the largest support of ``mdp.p0`` the sampler allows (static, likewise).
+      learner_dtype: the dtype the learner samples and learns in (static): ``""`` the MDP's own, or
+        ``"float32"`` for a float32 learner on a float64 MDP, whose exact solution and evaluations stay
+        in float64 (the learner sees the MDP rounded to float32, as a float32 MDP would be).
     """
 
     mdp: FiniteMDP
@@ -116,6 +119,7 @@ class QLearningConfig:
     max_episodes: int = struct.field(pytree_node=False, default=1_000)
     max_successors: int = struct.field(pytree_node=False, default=1)
     max_starts: int = struct.field(pytree_node=False, default=1)
+    learner_dtype: str = struct.field(pytree_node=False, default="")
 
     def unused(self) -> dict[str, str]:
         """Leaves that the static settings leave unused (a sweep refuses axes over them)."""
@@ -149,6 +153,10 @@ class QLearningConfig:
         _checks.check_positive_int("max_episodes", self.max_episodes)
         _checks.check_positive_int("max_successors", self.max_successors)
         _checks.check_positive_int("max_starts", self.max_starts)
+        _checks.check_choice("learner_dtype", self.learner_dtype, ("", "float32", "float64"))
+        if self.learner_dtype == "float64" and not jax.config.jax_enable_x64:
+            raise ValueError("argument 'learner_dtype' is 'float64', but JAX runs without 64-bit floats; call "
+                             "jax.config.update('jax_enable_x64', True) first, or leave learner_dtype=''")
         for name in ("max_successors", "max_starts"):
             if getattr(self, name) > S:
                 raise ValueError(f"argument '{name}' must lie in [1, S={S}]; got {getattr(self, name)}")
@@ -304,6 +312,15 @@ class Exact:
     v_star: jax.Array      # v*
 
 
+def learner_config(cfg: QLearningConfig) -> QLearningConfig:
+    """``cfg`` with every float leaf in ``learner_dtype``: what the learner samples from and learns with
+    (the exact solution and the evaluations read ``cfg`` itself)."""
+    if not cfg.learner_dtype:
+        return cfg
+    dt = jnp.dtype(cfg.learner_dtype)
+    return jax.tree.map(lambda x: x.astype(dt) if jnp.issubdtype(x.dtype, jnp.floating) else x, cfg)
+
+
 def exact_solution(cfg: QLearningConfig) -> Exact:
     sol = bm.solve(cfg.mdp)
     asol = al.alpha_optimal(cfg.mdp, cfg.alpha, cfg.pi0)
@@ -318,7 +335,7 @@ def learned_policy(cfg: QLearningConfig, state: AgentState) -> jax.Array:
 
 def evaluate(cfg: QLearningConfig, exact: Exact, state: AgentState) -> dict[str, jax.Array]:
     """Exact values at the start distribution of π̂, π^α(π̂, π0) and π^β(π̂, π0); errors of q and q_α."""
-    pi_hat = learned_policy(cfg, state)
+    pi_hat = learned_policy(cfg, state).astype(cfg.mdp.r.dtype)
     p0, live = cfg.mdp.p0, ~cfg.mdp.terminal
     value = lambda pi: ordered_dot(p0, bm.policy_evaluation(cfg.mdp, pi))
     q_fix = jnp.where(cfg.criterion == crit.STANDARD, exact.q_star, exact.q_mix)
@@ -356,8 +373,9 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
       point: 0, K, 2K, ...), ``episode_returns [max_episodes]``, ``episodes`` (count), the final
       ``q`` and ``q_alpha``, and the exact ``v_star_start``.
     """
+    ecfg, cfg = cfg, learner_config(cfg)
     mdp, tab = cfg.mdp, sampling_tables(cfg)
-    exact = exact_solution(cfg)
+    exact = exact_solution(ecfg)
     k_start, k_run = jax.random.split(key)
     state = init_state(cfg, tab.p0_succ[_sample(tab.p0_cdf, jax.random.uniform(k_start, dtype=mdp.r.dtype))])
     K, n_blocks = cfg.eval_every, cfg.num_steps // cfg.eval_every
@@ -381,10 +399,10 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
         state = state.replace(returns=state.returns.at[slot].set(ret, mode="drop"))
         n_fin = jnp.sum(finished)
         mean_ret = jnp.where(n_fin > 0, ordered_sum(jnp.where(finished, ret, 0.0)) / jnp.maximum(n_fin, 1), jnp.nan)
-        return state, (evaluate(cfg, exact, state), mean_ret)
+        return state, (evaluate(ecfg, exact, state), mean_ret)
 
     state, (curves, train_ret) = jax.lax.scan(block, state, jnp.arange(n_blocks))
-    first = evaluate(cfg, exact, init_state(cfg, state.s))
+    first = evaluate(ecfg, exact, init_state(cfg, state.s))
     curves = jax.tree.map(lambda f, c: jnp.concatenate([f[None], c]), first, curves)
     return {
         **curves,
@@ -393,7 +411,7 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
         "episodes": state.episodes,
         "q": state.q,
         "q_alpha": state.q_alpha,
-        "v_star_start": ordered_dot(mdp.p0, exact.v_star),
+        "v_star_start": ordered_dot(ecfg.mdp.p0, exact.v_star),
         "steps": jnp.arange(n_blocks + 1, dtype=jnp.int32) * K,
     }
 
