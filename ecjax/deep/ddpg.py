@@ -181,7 +181,7 @@ def _check_task(task) -> None:
     for name, v in (("observation_size", O), ("action_size", d)):
         if not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"argument 'env': {name} must be a positive int; got {v!r}")
-    s0 = jax.eval_shape(task.reset, jax.random.key(0))
+    s0 = task.abstract_reset() if hasattr(task, "abstract_reset") else jax.eval_shape(task.reset, jax.random.key(0))
     s1 = jax.eval_shape(task.step, s0, jax.ShapeDtypeStruct((int(d),), jnp.float32))
     for where, st in (("reset", s0), ("step", s1)):
         if tuple(st.obs.shape) != (int(O),):

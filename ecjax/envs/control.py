@@ -123,4 +123,29 @@ def make(name: str, backend: str | None = None, **kwargs):
         raise ValueError(f"argument 'backend' must be one of {list(BACKENDS)}; got {backend!r}")
     from brax import envs  # imported here: the rest of ecjax does not need Brax
 
-    return envs.get_environment(name, backend=backend, **kwargs)
+    return _abstract_sizes(envs.get_environment(name, backend=backend, **kwargs))
+
+
+def _abstract_sizes(env):
+    """The Brax env, its ``observation_size`` read from an abstract trace of ``reset``.
+
+    Brax's own property runs ``reset`` eagerly, op by op, compiling a few hundred small programs (most
+    of the 20-30 s a σ-DDPG config took to build on this CPU); ``jax.eval_shape`` runs nothing.
+    ``reset`` and ``step`` are the env's own, so every number is unchanged.
+    """
+    from brax.envs.base import Wrapper
+
+    class AbstractSizes(Wrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self._reset_shape = jax.eval_shape(env.reset, jax.random.key(0))
+
+        def abstract_reset(self):
+            """``jax.eval_shape(reset)``, traced once (the config checks read it too)."""
+            return self._reset_shape
+
+        @property
+        def observation_size(self) -> int:
+            return int(self._reset_shape.obs.shape[-1])
+
+    return AbstractSizes(env)
