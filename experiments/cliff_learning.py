@@ -49,6 +49,7 @@ def parse_args(argv=None):
     p.add_argument("--layout", default=DEFAULT_LAYOUT, help=f"a named layout, one of {sorted(LAYOUTS)}")
     p.add_argument("--batch-size", type=int, default=250,
                    help="agents run at a time inside the one compiled call (speed only; results do not change)")
+    p.add_argument("--resume", default=None, help="folder for finished chunks: a killed run picks up from them")
     add_output_arguments(p, "cliff_learning")
     a = p.parse_args(argv)
     if a.seeds < 2:
@@ -109,9 +110,12 @@ def finals(res, maps) -> tuple[dict, dict]:
             for key in ("v_mix", "v_greedy"):
                 m, h = band(r.metrics[key])
                 final[f"{lab}/{crit.NAMES[c]}/{key}"] = {"mean": float(m[-1]), "ci90": float(h[-1])}
-                untrained[lab][key] = float(m[0])  # every agent starts from the same q: one value
-                if not np.all(r.metrics[key][:, 0] == m[0]):
-                    raise AssertionError(f"untrained agents differ at step 0 ({lab}, {key})")
+                # Every agent starts from the same q, so one value (to the float64 rounding of its batch).
+                untrained[lab][key] = float(m[0])
+                spread = float(np.ptp(r.metrics[key][:, 0]))
+                untrained[lab][f"{key}_spread"] = max(spread, untrained[lab].get(f"{key}_spread", 0.0))
+                if spread > 1e-12:
+                    raise AssertionError(f"untrained agents differ at step 0 ({lab}, {key}): spread {spread:.3g}")
     return final, untrained
 
 
@@ -128,7 +132,7 @@ def main(argv=None) -> Path:
     steps = np.arange(0, args.steps + 1, args.eval_every)
     run = lambda c, key: {k: v for k, v in train(c, key).items() if k in KEEP}
     res = sweep(run, cfg, g, seeds=args.seeds, step_axes={k: steps for k in KEEP if k != "episodes"},
-                name=args.name, batch_size=args.batch_size)
+                name=args.name, batch_size=args.batch_size, resume=args.resume)
     agent_steps = len(res) * args.steps
     v_star, ref = references(mdp, layout, cfg.pi0, maps)
     final, untrained = finals(res, maps)
