@@ -96,5 +96,7 @@ def test_main_job_writes_table_metadata_and_figure(tmp_path):
     verify(out)  # the folder is whole: every file matches its manifest
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["rows"] == 6 and all(meta["summary"]["checks"].values())
-    assert meta["config"]["num_random"] == 4 and meta["layout"]["corridor"] == [4, 8]
+    from ecjax.envs.cliff import DEFAULT_LAYOUT, find_passage, LAYOUTS
+    assert meta["config"]["num_random"] == 4 and meta["layout"]["name"] == DEFAULT_LAYOUT
+    assert [tuple(c) for c in meta["layout"]["passage"]] == list(find_passage(LAYOUTS[DEFAULT_LAYOUT]))
     assert meta["versions"]["jax"] and "commit" in meta["git"] and meta["script_wall_s"] > 0
