@@ -483,8 +483,8 @@ def cmd_render(args) -> int:
     x = args.beta if args.beta is not None else play.default_explore(cfg)
     play.check(cfg, agent, x, name="argument --beta")
     kind = "html" if fam.name == "ddpg" else "frames"
-    out = render.check_path(args.out or Path(args.results) / f"render_row{args.row}{'.html' if kind == 'html' else '.gif'}",
-                            (".html",) if kind == "html" else (".gif", ".png"))
+    suffixes = (".html",) if kind == "html" else (".gif", ".png")
+    out = render.check_path(args.out or Path(args.results) / f"render_row{args.row}{suffixes[0]}", suffixes)
     if kind == "frames":
         _frames(cfg, fam, agent, args)  # refuses an env without a picture before anything is played
     ro = play.rollout(cfg, agent, x, seed=args.seed, steps=args.steps)

@@ -100,7 +100,8 @@ def test_grid_frames_and_images_show_the_agent_where_it_is():
     f = render.grid_frames(layout, states, np.asarray(mdp.terminal), goal=layout.goal, start=layout.start)
     assert f.shape == (3, 80, 240, 3)
     r, c = layout.cells[layout.goal]
-    assert tuple(f[2, r * 20 + 10, c * 20 + 10]) == (255, 191, 0) and tuple(f[0, r * 20 + 10, c * 20 + 10]) != (255, 191, 0)
+    amber = (255, 191, 0)
+    assert tuple(f[2, r * 20 + 10, c * 20 + 10]) == amber and tuple(f[0, r * 20 + 10, c * 20 + 10]) != amber
     gif = Image.open(io.BytesIO(render.image_bytes(f, ".gif")))
     assert gif.n_frames == 3 and gif.size == (240, 80)
     strip = Image.open(io.BytesIO(render.image_bytes(f, ".png", max_frames=2)))

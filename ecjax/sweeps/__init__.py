@@ -2,7 +2,8 @@
 
 Modules: ``sweep`` (the call), ``grid`` (axes), ``memory`` (the chunk plan), ``resume`` (finished chunks
 on disk), ``distributed`` (several processes), ``progress`` (the bar, fed from inside the jitted loop),
-``store`` (results folders), ``stats`` (confidence intervals).
+``store`` (results folders), ``stats`` (confidence intervals), ``agents`` (the agents' final states a
+sweep keeps, and their files).
 """
 
 from ecjax.sweeps.grid import Axis, Grid, Zip, axis, grid, point_hash, zipped

@@ -281,11 +281,9 @@ def sweep(
       pad_to: run every compiled call at exactly this width, padding with copies of the last agent:
         an agent re-run alone at its original chunk width runs the same program, so it matches its
         row bitwise for the deep learners too (``ecjax rerun``).
-      keep: parts of each agent's final state to return (``("params",)``; :mod:`ecjax.sweeps.agents`):
-        fields of the state the learner declares (``agents.declare(train, state=train_state)``), or,
-        for a ``run`` that declares none, metrics, which then leave the table.  They come back as
-        ``result.agents``, ``{part: state dict of [N, ...] arrays}`` aligned with the rows, through
-        chunks, devices and ``resume`` as the metrics do.
+      keep: parts of each agent's final state to return as ``result.agents`` (``("params",)``), ``[N, ...]``
+        leaves aligned with the rows, through chunks, devices and ``resume`` as the metrics: fields of the
+        state the learner declares, or metrics, which then leave the table (:mod:`ecjax.sweeps.agents`).
 
     Returns:
       A :class:`SweepResult` with one row per (grid point, seed), grid points in
@@ -316,24 +314,14 @@ def sweep(
     static_names = [n for n in g.names if fields.is_static(config, n) or n in split_axes]
     traced_names = [n for n in g.names if n not in static_names]
 
-    learner = agents_of.kept(run, keep) if keep else run
-
-    def one(c, vals, key_data):
-        for n, v in vals.items():
-            c = fields.replace(c, n, v)
-        return learner(c, jax.random.wrap_key_data(key_data))
-
+    one = _agent_fn(run, keep)
     bar = Progress(N, name or "sweep", show=distributed.is_writer()) if progress else None
     groups = _groups(config, rows, static_names, traced_names, one, bar)
     skeleton = _agent_skeleton(groups) if keep else None
     host = _host_bytes(groups, g, N)
     memory.check_host("the sweep's rows and results", host, budget, N)
-    store = None if resume is None else _chunk_store(
-        resume, restart, fingerprint(run, config, g.describe(), seeds_arr, {
-            "common_random_numbers": list(common_random_numbers), "split_axes": list(split_axes),
-            "batch_size": batch_size, "chunk_size": chunk_size, "devices": 1 if mesh is None else mesh.size,
-            # only when set, so that the chunks of a sweep that keeps nothing resume as before
-            **({"keep": list(keep), "agents": agents_of.source(run)} if keep else {})}))
+    store = None if resume is None else _chunk_store(resume, restart, fingerprint(run, config, g.describe(), seeds_arr,
+        _resume_settings(run, keep, common_random_numbers, split_axes, batch_size, chunk_size, mesh)))
     metrics = _allocate(groups, N)
     runner = _Runner(one, mesh, store, bar, budget - host, budget, batch_size, chunk_size, pad_to, rows.keys, metrics)
     for gi, group in enumerate(groups):
@@ -341,12 +329,31 @@ def sweep(
     if bar is not None:
         bar.close()
     kept = _split_agents(metrics, skeleton) if keep else {}
-    timing = {"compile_s": runner.compile_s, "run_s": runner.run_s, "wall_s": time.perf_counter() - t0,
-              "chunks": runner.chunks, "chunks_run": runner.chunks_run, "memory_budget": budget,
-              "host_bytes": host, "calls": runner.plan}
     return SweepResult(grid=g, axes=rows.vals, seeds=rows.seeds, key_hash=rows.hashes, metrics=metrics,
-                       step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()}, timing=timing,
-                       name=name, axis_index=rows.index, curves=metrics_of.curves_of(run), agents=kept)
+                       step_axes={k: np.asarray(v) for k, v in (step_axes or {}).items()},
+                       timing=runner.timing(time.perf_counter() - t0, host), name=name, axis_index=rows.index,
+                       curves=metrics_of.curves_of(run), agents=kept)
+
+
+def _resume_settings(run, keep, common_random_numbers, split_axes, batch_size, chunk_size, mesh) -> dict[str, Any]:
+    """The settings a resume fingerprint holds besides the config, grid and seeds.  Kept parts are recorded
+    only when there are some, so that the chunks of a sweep that keeps nothing resume as before."""
+    return {"common_random_numbers": list(common_random_numbers), "split_axes": list(split_axes),
+            "batch_size": batch_size, "chunk_size": chunk_size, "devices": 1 if mesh is None else mesh.size,
+            **({"keep": list(keep), "agents": agents_of.source(run)} if keep else {})}
+
+
+def _agent_fn(run: Callable, keep: tuple[str, ...]) -> Callable:
+    """``one(config, axis values, key data)``: one agent, its axis values set in its config (and its kept
+    parts returned beside its metrics, :func:`ecjax.sweeps.agents.kept`)."""
+    learner = agents_of.kept(run, keep) if keep else run
+
+    def one(c, vals, key_data):
+        for n, v in vals.items():
+            c = fields.replace(c, n, v)
+        return learner(c, jax.random.wrap_key_data(key_data))
+
+    return one
 
 
 def _check_pad_to(pad_to, mesh) -> None:
@@ -374,6 +381,11 @@ class _Runner:
         self.compile_s = self.run_s = 0.0
         self.chunks = self.chunks_run = 0
         self.plan: list[dict[str, Any]] = []
+
+    def timing(self, wall_s: float, host: int) -> dict[str, Any]:
+        """The sweep's timing and plan, as :attr:`SweepResult.timing` holds them."""
+        return {"compile_s": self.compile_s, "run_s": self.run_s, "wall_s": wall_s, "chunks": self.chunks,
+                "chunks_run": self.chunks_run, "memory_budget": self.budget, "host_bytes": host, "calls": self.plan}
 
     def _args(self, group: _Group, start: int, width: int):
         chunk = group.rows[start:start + width]
