@@ -484,12 +484,26 @@ def _write_new(path: Path, write) -> None:
         os.fsync(f.fileno())
 
 
+def _taken(e: OSError) -> bool:
+    """A rename refused because the target name is taken."""
+    return e.errno in (errno.EEXIST, errno.ENOTEMPTY, errno.EISDIR, errno.ENOTDIR)
+
+
+def _put_back(old: Path, out: Path) -> Path | None:
+    """Renames the old result back to ``out`` if nothing took its place; returns what is left aside."""
+    if not os.path.lexists(out):
+        os.rename(old, out)
+        return None
+    return old
+
+
 def _publish(out: Path, fill, overwrite: bool) -> None:
     """Fills a temporary sibling of ``out``, writes its manifest last, then renames it into place.
 
     With ``overwrite`` an existing ``out`` is first renamed aside and deleted only once the new folder
     is in place, so at every instant ``out`` is absent, the old result whole, or the new one whole.
-    If the second rename fails, the old folder is renamed back.
+    If the second rename fails, the old folder is renamed back; if it failed because another save's
+    folder took the name in between, the one moved aside is superseded and this save tries again.
     """
     root = out.parent
     root.mkdir(parents=True, exist_ok=True)
@@ -510,7 +524,7 @@ def _publish(out: Path, fill, overwrite: bool) -> None:
                 os.rename(tmp, out)  # fails if out exists (unless it is an empty folder: nothing lost then)
                 break
             except OSError as e:
-                if e.errno not in (errno.EEXIST, errno.ENOTEMPTY, errno.EISDIR, errno.ENOTDIR):
+                if not _taken(e):
                     raise
                 if not overwrite:
                     raise _exists_error(out) from None
@@ -522,10 +536,17 @@ def _publish(out: Path, fill, overwrite: bool) -> None:
             old = aside
             try:
                 os.rename(tmp, out)
-            except BaseException:
-                if not os.path.lexists(out):
-                    os.rename(old, out)  # put the old result back whole
+            except OSError as e:
+                if _taken(e) and os.path.lexists(out):
+                    # another save put its folder in place between our two renames: the result we moved
+                    # aside is superseded either way, and ours tries again
+                    shutil.rmtree(old, ignore_errors=True)
                     old = None
+                    continue
+                old = _put_back(old, out)
+                raise
+            except BaseException:
+                old = _put_back(old, out)
                 raise
             break
         else:
