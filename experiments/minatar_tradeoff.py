@@ -69,6 +69,8 @@ def parse_args(argv=None):
     p.add_argument("--buffer-size", type=int, default=100_000)
     p.add_argument("--learning-starts", type=int, default=5_000)
     p.add_argument("--reps", type=int, default=2_000, help="bootstrap resamples")
+    p.add_argument("--report-only", action="store_true",
+                   help="rebuild summary, tables and figure from the saved sweeps (runs no training)")
     add_output_arguments(p, "minatar_tradeoff")
     a = p.parse_args(argv)
     _check(p, a)
@@ -133,6 +135,15 @@ def run_game(game: str, a, root: Path) -> dict:
     return timing
 
 
+def saved_timing(root: Path, game: str, steps: int) -> dict:
+    """The timing of a game's saved sweeps (their metadata), for ``--report-only``."""
+    out = {}
+    for part in ("main", "paper_surrogate"):
+        if (root / game / part).exists():
+            out[part] = _timing(load(root / game / part), steps)
+    return out
+
+
 def _timing(res, steps: int) -> dict:
     t = res.timing
     return {"agents": len(res), "compile_s": t["compile_s"], "run_s": t["run_s"],
@@ -194,6 +205,11 @@ def game_summary(root: Path, game: str, a) -> dict:
             p = stats.improvement({m: s[part][:, None] for m, s in per.items()}, "standard", reps=a.reps)
             for m in p.index:
                 cell[m][f"p_improves_on_ddqn_{part}"] = {k: float(p.loc[m, k]) for k in ("p", "p_lo", "p_hi")}
+        if "surrogate_greedy" in per:
+            p = stats.improvement({m: per[m]["test"][:, None] for m in ("surrogate", "surrogate_greedy")},
+                                  "surrogate_greedy", reps=a.reps)
+            cell["surrogate"]["p_improves_on_paper_way_test"] = {k: float(p.loc["surrogate", k])
+                                                                 for k in ("p", "p_lo", "p_hi")}
         table[f"{alpha:g}"] = cell
     return table
 
@@ -209,10 +225,10 @@ def main(argv=None) -> Path:
     summary = {"settings": vars(a), "scale": "game score (MinAtar points per episode), IQM over seeds with 95% "
                "stratified bootstrap CIs", "games": {}}
     for game in a.games:
-        timing = run_game(game, a, root)
+        timing = saved_timing(root, game, a.steps) if a.report_only else run_game(game, a, root)
         summary["games"][game] = {"timing": timing, "baseline": untrained(game, a), "by_alpha": game_summary(root, game, a)}
         print(f"{game}: {timing}", flush=True)
-    summary["script_wall_s"] = time.perf_counter() - t0
+    summary["script_wall_s" if not a.report_only else "report_wall_s"] = time.perf_counter() - t0
     save_json(summary, root / "summary.json")
     (root / "summary.md").write_text(markdown(summary, a))
     figure(summary, a).savefig(root / "figure.png", dpi=120)
@@ -240,6 +256,12 @@ def markdown(summary: dict, a) -> str:
                 lines.append(f"| {alpha} | {LABELS[m]} | {_cell(c['train'])} | {_cell(c['test'])} | "
                              f"{_cell(c['test_beta_0'])} | {_cell(c['test_beta_0.5'])} | {ptxt} | "
                              f"{c['stored_differs_first_block']:.3f} / {c['stored_differs_last_block']:.3f} |")
+        lines.append("")
+        for alpha, cell in g["by_alpha"].items():
+            p = cell.get("surrogate", {}).get("p_improves_on_paper_way_test")
+            if p:
+                lines.append(f"* α = {alpha}: P(Surrogate, M_α data > Surrogate, the paper's way; test) = "
+                             f"{p['p']:.2f} [{p['p_lo']:.2f}, {p['p_hi']:.2f}] (paired seeds)")
         lines.append("")
     return "\n".join(lines)
 
