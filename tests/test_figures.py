@@ -183,11 +183,13 @@ def test_the_cliff_study_figure_comes_from_the_shared_module(folders):
 
     res = load(folders / "tabular")
     ref = {lab: {"v_alpha": 0.1, "v_greedy": 0.2} for lab in ("0.3", "prior")}
-    fig = cliff_learning.learning_figure(res, ref, 0.9)
+    untrained = {lab: {"v_mix": -0.1, "v_greedy": 0.0} for lab in ("0.3", "prior")}
+    fig = cliff_learning.learning_figure(res, ref, 0.9, untrained, "corridor_5_9")
     texts = [t.get_text() for t in fig.legends[0].get_texts()]
     assert texts[:6] == ["Q-learning, mixture", "Expected (E), mixture", "Surrogate (S), mixture",
                          "Q-learning, greedy", "Expected (E), greedy", "Surrogate (S), greedy"]
-    assert len(texts) == 9 and _legend_outside(fig)
+    assert texts[-2:] == ["untrained: mixture", "untrained: greedy"]
+    assert len(texts) == 11 and _legend_outside(fig)
     ax = fig.ecjax["axes"][0]
     assert [l.get_linestyle() for l in ax.get_lines()[:6]] == ["-"] * 3 + ["--"] * 3
     assert ax.get_lines()[0].get_color() == figures.CRITERION_COLORS["standard"]
