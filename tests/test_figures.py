@@ -49,7 +49,7 @@ def _legend_outside(fig):
 @pytest.mark.parametrize("fam, curves, panels", [
     ("tabular", ["v_greedy", "v_mix", "v_beta", "q_err", "q_alpha_err", "train_return"], ["α = 0.3", "α = prior"]),
     ("ddqn", ["train_return", "test_return", "test_episodes", "td_loss", "q_mean", "episodes_terminated",
-              "episodes_truncated", "first_bad_step"], [""]),
+              "episodes_truncated", "stored_differs", "first_bad_step"], [""]),
     ("ddpg", ["train_return", "test_return", "test_episodes", "critic_loss", "actor_loss", "q_mean",
               "episodes_terminated", "episodes_truncated", "first_bad_step"], [""]),
 ])
