@@ -205,11 +205,11 @@ def game_summary(root: Path, game: str, a) -> dict:
             p = stats.improvement({m: s[part][:, None] for m, s in per.items()}, "standard", reps=a.reps)
             for m in p.index:
                 cell[m][f"p_improves_on_ddqn_{part}"] = {k: float(p.loc[m, k]) for k in ("p", "p_lo", "p_hi")}
-        if "surrogate_greedy" in per:
-            p = stats.improvement({m: per[m]["test"][:, None] for m in ("surrogate", "surrogate_greedy")},
+        for part in ("train", "test") if "surrogate_greedy" in per else ():
+            p = stats.improvement({m: per[m][part][:, None] for m in ("surrogate", "surrogate_greedy")},
                                   "surrogate_greedy", reps=a.reps)
-            cell["surrogate"]["p_improves_on_paper_way_test"] = {k: float(p.loc["surrogate", k])
-                                                                 for k in ("p", "p_lo", "p_hi")}
+            cell["surrogate"][f"p_improves_on_paper_way_{part}"] = {k: float(p.loc["surrogate", k])
+                                                                    for k in ("p", "p_lo", "p_hi")}
         table[f"{alpha:g}"] = cell
     return table
 
@@ -258,10 +258,11 @@ def markdown(summary: dict, a) -> str:
                              f"{c['stored_differs_first_block']:.3f} / {c['stored_differs_last_block']:.3f} |")
         lines.append("")
         for alpha, cell in g["by_alpha"].items():
-            p = cell.get("surrogate", {}).get("p_improves_on_paper_way_test")
-            if p:
-                lines.append(f"* α = {alpha}: P(Surrogate, M_α data > Surrogate, the paper's way; test) = "
-                             f"{p['p']:.2f} [{p['p_lo']:.2f}, {p['p_hi']:.2f}] (paired seeds)")
+            for part in ("train", "test"):
+                p = cell.get("surrogate", {}).get(f"p_improves_on_paper_way_{part}")
+                if p:
+                    lines.append(f"* α = {alpha}: P(Surrogate, M_α data > Surrogate, the paper's way; {part}) = "
+                                 f"{p['p']:.2f} [{p['p_lo']:.2f}, {p['p_hi']:.2f}] (paired seeds)")
         lines.append("")
     return "\n".join(lines)
 
@@ -271,7 +272,7 @@ def figure(summary: dict, a):
     test IQM against β/α (the improvement proposition) at each α > 0."""
     games = list(summary["games"])
     fig, axes = figures.subplots(3, len(games), width=4.4, height=3.0)
-    colors = dict(zip(LABELS, figures.label_colors(list(crit.NAMES)) + ["0.45"]))
+    colors = dict(zip(LABELS, figures.label_colors(list(crit.NAMES)) + ["black"]))
     for gi, game in enumerate(games):
         g = summary["games"][game]
         for row, part in enumerate(("train", "test")):
@@ -282,8 +283,10 @@ def figure(summary: dict, a):
                     continue
                 x = np.array([p[0] for p in pts])
                 y = np.array([[p[1]["iqm"], p[1]["iqm_lo"], p[1]["iqm_hi"]] for p in pts])
-                ax.errorbar(x, y[:, 0], yerr=[y[:, 0] - y[:, 1], y[:, 2] - y[:, 0]], color=colors[m], marker="o",
-                            ms=3, capsize=2, lw=1, ls="-" if m != "surrogate_greedy" else "none", label=LABELS[m])
+                paper = m == "surrogate_greedy"
+                ax.errorbar(x * (1.08 if paper else 1.0), y[:, 0], yerr=[y[:, 0] - y[:, 1], y[:, 2] - y[:, 0]],
+                            color=colors[m], marker="x" if paper else "o", ms=4 if paper else 3, capsize=2, lw=1,
+                            ls="none" if paper else "-", label=LABELS[m])
             for key, ls in (("untrained_test", ":"), ("random_policy", "--")):
                 ax.axhline(g["baseline"][key]["iqm"], color="0.6", ls=ls, lw=0.8)
             ax.set_xscale("symlog", linthresh=0.01)

@@ -1,6 +1,6 @@
 """``ecjax compare DIR [DIR ...]``: methods compared the way the field does (Agarwal et al., 2021).
 
-    ecjax compare results/minatar_ddqn/*-MinAtar --baseline criterion=ddqn --at last:3
+    ecjax compare results/minatar_tradeoff/*/main --baseline criterion=ddqn --where alpha=0.1
     ecjax compare results/cliff_learning --metric v_greedy --figure compare.png
 
 One task per folder (a game, an env), one method per value of ``--by`` (the criterion), one table per

@@ -5,7 +5,7 @@ From saved sweeps to rliable's score matrices, and rliable's estimates on them::
     from ecjax.sweeps import load
     from ecjax.report import stats
 
-    results = {g: load(f"results/minatar_ddqn/{g}") for g in ("Breakout-MinAtar", "Asterix-MinAtar")}
+    results = {g: load(f"results/minatar_tradeoff/{g}/main") for g in ("Breakout-MinAtar", "SpaceInvaders-MinAtar")}
     s = stats.normalize(stats.score_matrices(results, "test_return", at="last:3"), "minmax")
     for setting, scores in s.settings.items():         # one comparison per value of the other axes
         print(setting, s.scale)
