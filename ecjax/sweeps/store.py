@@ -691,6 +691,8 @@ def from_table(table: pd.DataFrame, meta: Mapping[str, Any], where: str = "the t
                          timing=dict(meta.get("timing", {})), name=meta.get("name"), axis_index=index,
                          curves=dict(meta.get("curves", {})))
     for name, col in result.id_columns().items():  # what is read back is checked against the grid
+        if name.endswith(".value") and name not in table.columns:
+            continue  # a map axis stored by shape and hash: its points are checked by their label column
         if name != "seed" and (name not in table.columns or not _same(table[name].to_numpy(), col)):
             raise ValueError(f"argument 'path': {where}/table.parquet's column '{name}' does not match the grid in "
                              "metadata.json (rows out of product order, or edited)")
