@@ -222,3 +222,22 @@ def test_progress_says_which_group_compiles_and_restarts_the_bar(capsys):
     assert "toy: compiling group 1/2 (alpha=0.1) ..." in err and "toy: compiling group 2/2 (alpha=0.2) ..." in err
     assert err.count("compiled in") == 2 and "toy [2/2]" in err  # a fresh bar for the second group
     assert len(res.timing["calls"]) == 2
+
+
+@pytest.mark.parametrize("kind", ["constant", "varying"])
+def test_a_big_map_axis_stored_by_shape_loads_back_without_invented_values(tmp_path, kind):
+    # 2 x 3000 values: over the 4096 a grid description stores in full, so the axis is kept by shape.
+    maps = (np.stack([np.full(3000, 0.1), np.full(3000, 0.5)]) if kind == "constant"
+            else np.stack([np.zeros(3000), np.linspace(0, 1, 3000)]))
+    g = grid(ecjax.sweeps.axis("alpha_map", maps, labels=["a", "b"]))
+    res = sweep(toy_run, ToyConfig(alpha_map=jnp.zeros(3000)), g, seeds=2)
+    save(res, "maps", root=tmp_path)
+    assert "shape" in json.loads((tmp_path / "maps" / "metadata.json").read_text())["grid"]["axes"]["alpha_map"]["values"]
+    back = load(tmp_path / "maps").to_frame()
+    front = res.to_frame()
+    assert list(back["alpha_map"]) == ["a", "a", "b", "b"]
+    np.testing.assert_array_equal(back["final"], front["final"])
+    if kind == "constant":  # the exact number beside each label survives the round trip
+        np.testing.assert_array_equal(back["alpha_map.value"], [0.1, 0.1, 0.5, 0.5])
+    else:  # no number is made up for a map that was not stored
+        assert "alpha_map.value" not in back.columns and "alpha_map.value" not in front.columns

@@ -34,6 +34,26 @@ class Axis:
         return self.values.ndim == 1
 
 
+def _by_shape(values: np.ndarray) -> dict[str, Any]:
+    """A big array axis described by its shape, and its per-point constants when every map is one."""
+    flat = values.reshape(len(values), -1)
+    const = values.dtype.kind in "fiub" and flat.shape[1] > 0 and bool((flat == flat[:, :1]).all())
+    return {"shape": list(values.shape), "dtype": str(values.dtype),
+            "constants": flat[:, 0].tolist() if const else None}
+
+
+def from_description(desc: Mapping[str, Any]) -> np.ndarray:
+    """The values of an axis described by :func:`_by_shape`, as a read-only view of its shape.
+
+    Constant maps come back exactly; other maps as NaN, so that nothing reads a number that was
+    not stored (the table's label or index column says which point a row is).
+    """
+    shape = tuple(desc["shape"])
+    fill = np.asarray(desc["constants"]) if desc.get("constants") is not None else np.full(shape[0], np.nan)
+    dtype = desc.get("dtype", "float64") if desc.get("constants") is not None else "float64"
+    return np.broadcast_to(fill.astype(dtype).reshape((shape[0],) + (1,) * (len(shape) - 1)), shape)
+
+
 def axis(name: str, values: Any, labels: Sequence[str] | None = None) -> Axis:
     """Builds an :class:`Axis`, refusing empty axes and mismatched labels."""
     if not isinstance(name, str) or not name:
@@ -115,7 +135,7 @@ class Grid:
                 a.name: {
                     # scalar axes always (a table is read back against them); big array axes by shape
                     "values": (a.values.tolist() if a.is_scalar or a.values.size <= 4096
-                               else {"shape": list(a.values.shape)}),
+                               else _by_shape(a.values)),
                     "labels": list(a.labels) if a.labels else None,
                 }
                 for a in self.axes

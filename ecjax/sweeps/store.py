@@ -40,7 +40,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ecjax.sweeps import agents as agents_of
-from ecjax.sweeps.grid import Axis, Grid
+from ecjax.sweeps.grid import Axis, Grid, from_description
 from ecjax.sweeps.result import SweepResult
 
 PACKAGES = ("ecjax", "jax", "jaxlib", "flax", "optax", "chex", "numpy", "scipy", "pandas", "pyarrow", "matplotlib", "gymnax",
@@ -691,8 +691,6 @@ def from_table(table: pd.DataFrame, meta: Mapping[str, Any], where: str = "the t
                          timing=dict(meta.get("timing", {})), name=meta.get("name"), axis_index=index,
                          curves=dict(meta.get("curves", {})))
     for name, col in result.id_columns().items():  # what is read back is checked against the grid
-        if name.endswith(".value") and name not in table.columns:
-            continue  # a map axis stored by shape and hash: its points are checked by their label column
         if name != "seed" and (name not in table.columns or not _same(table[name].to_numpy(), col)):
             raise ValueError(f"argument 'path': {where}/table.parquet's column '{name}' does not match the grid in "
                              "metadata.json (rows out of product order, or edited)")
@@ -713,8 +711,8 @@ def _grid_of(desc: Mapping[str, Any]) -> Grid:
             a = desc["axes"][n]
             labels = tuple(a["labels"]) if a.get("labels") else None
             values = a["values"]
-            if isinstance(values, Mapping):  # described by shape only: the index stands for the value
-                values = np.arange(values["shape"][0])
+            if isinstance(values, Mapping):  # a big array axis, described by shape
+                values = from_description(values)
             block.append(Axis(n, np.asarray(values), labels))
         blocks.append(tuple(block))
     return Grid(tuple(blocks))
