@@ -7,10 +7,12 @@ are not the task's business: the learner truncates episodes after
 ``max_episode_steps`` and keeps bootstrapping through the cut (the paper's code
 treated the limit as a terminal state).
 
-Brax backends: ``spring`` is the default here, the fastest on a CPU (HalfCheetah
-with 64 envs: about 14,000 steps/s on ``spring``, 4,600 on ``positional``, 1,500 on
-``mjx``), except where its physics fails the task (:data:`ENV_BACKENDS`: InvertedPendulum
-runs on ``generalized``); ``backend="mjx"`` gives MuJoCo's own dynamics.
+Backends: ``"mujoco"`` is native MuJoCo on gymnasium's v5 models and task definitions, through a
+host callback (:mod:`ecjax.envs.mujoco`, ``docs/mujoco.md``); the others are Brax's.  ``spring`` is
+the default here, the fastest Brax pipeline on a CPU (HalfCheetah with 64 envs: about 14,000 steps/s
+on ``spring``, 4,600 on ``positional``, 1,500 on ``mjx``), except where its physics fails the task
+(:data:`ENV_BACKENDS`: InvertedPendulum runs on ``generalized``); ``backend="mjx"`` gives MuJoCo's
+own dynamics on JAX, ``"mujoco"`` the same model natively.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import jax.numpy as jnp
 from flax import struct
 
 BRAX = ("inverted_pendulum", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
-BACKENDS = ("spring", "positional", "generalized", "mjx")
+BACKENDS = ("spring", "positional", "generalized", "mjx", "mujoco")
 TOY = ("quadratic_bandit", "linear_quadratic")
 NAMES = BRAX + TOY
 DEFAULT_BACKEND = "spring"
@@ -111,7 +113,8 @@ class LinearQuadratic:
 
 
 def make(name: str, backend: str | None = None, **kwargs):
-    """A task of :data:`NAMES`; Brax tasks take ``backend`` (default :func:`default_backend`) and Brax's kwargs."""
+    """A task of :data:`NAMES`; the physics tasks take ``backend`` (default :func:`default_backend`): Brax's
+    pipelines take Brax's kwargs, ``"mujoco"`` (gymnasium v5's task definitions, fixed) takes none."""
     if not isinstance(name, str) or name not in NAMES:
         raise ValueError(f"argument 'env' must be one of {list(NAMES)}; got {name!r}")
     if name in TOY:
@@ -121,6 +124,13 @@ def make(name: str, backend: str | None = None, **kwargs):
     backend = default_backend(name) if backend is None else backend
     if backend not in BACKENDS:
         raise ValueError(f"argument 'backend' must be one of {list(BACKENDS)}; got {backend!r}")
+    if backend == "mujoco":
+        if kwargs:
+            raise ValueError(f"argument 'env_kwargs' is not taken by backend 'mujoco' (its tasks are gymnasium v5's "
+                             f"defaults); got {sorted(kwargs)}")
+        from ecjax.envs import mujoco  # imported here: MuJoCo's bindings and gymnasium's assets only when asked
+
+        return mujoco.make(name)
     from brax import envs  # imported here: the rest of ecjax does not need Brax
 
     return _abstract_sizes(envs.get_environment(name, backend=backend, **kwargs))
