@@ -154,28 +154,32 @@ def test_sweep_on_two_host_devices_matches_one(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, T, tol_qpos, tol_qvel", [("inverted_pendulum", 20, 1e-5, 1e-5),
-                                                          ("halfcheetah", 20, 1e-3, 1e-2)])
-def test_short_horizon_matches_mjx(name, T, tol_qpos, tol_qvel):
+@pytest.mark.parametrize("name, T, tol64, tol32", [("inverted_pendulum", 20, (1e-12, 1e-12), (1e-5, 1e-5)),
+                                                   ("halfcheetah", 20, (1e-6, 1e-5), (1e-3, 1e-2))])
+def test_short_horizon_matches_mjx(name, T, tol64, tol32):
     """MJX on the same model, from the same state and controls: qpos and qvel agree over T env steps to the
-    stated tolerance (MJX runs in float32 here, native MuJoCo in float64; HalfCheetah's contacts make the
-    gap grow: measured 1.5e-4 and 2.7e-3 at 20 steps, InvertedPendulum's 8e-7 and 2.4e-6)."""
+    stated (qpos, qvel) tolerance, for MJX in float64 (this test session's x64) or float32.  Measured at 20
+    steps, float64: InvertedPendulum 1.3e-15 and 4e-15, HalfCheetah (contacts; MJX's solver is not MuJoCo's)
+    7e-9 and 1.6e-7; float32: 8e-7 and 2.4e-6, 1.5e-4 and 2.7e-3."""
     from mujoco import mjx
 
     task = native.make(name)
     mx = mjx.put_model(task.model)
     s0 = task.reset(jax.random.key(3))
     q0, v0 = _qpos_qvel(task, task.physics_state(s0))
-    d0 = mjx.make_data(mx).replace(qpos=jnp.asarray(q0, jnp.float32), qvel=jnp.asarray(v0, jnp.float32))
+    d0 = mjx.make_data(mx)  # float64 under jax_enable_x64 (the test session's), float32 otherwise
+    d0 = d0.replace(qpos=jnp.asarray(q0, d0.qpos.dtype), qvel=jnp.asarray(v0, d0.qvel.dtype))
     acts = _actions(task, jax.random.key(5), T)
 
     def mjx_step(d, a):
-        d = jax.lax.fori_loop(0, task.spec.frame_skip, lambda i, d: mjx.step(mx, d), d.replace(ctrl=task.ctrl(a)))
+        d = d.replace(ctrl=task.ctrl(a).astype(d.ctrl.dtype))
+        d = jax.lax.fori_loop(0, task.spec.frame_skip, lambda i, d: mjx.step(mx, d), d)
         return d, (d.qpos, d.qvel)
 
     qx, vx = jax.jit(lambda d, a: jax.lax.scan(mjx_step, d, a)[1])(d0, acts)
     _, traj = jax.jit(lambda k, a: _rollout(task, k, a))(jax.random.key(3), acts)
     qn, vn = _qpos_qvel(task, task.physics_state(traj))
+    tol_qpos, tol_qvel = tol64 if d0.qpos.dtype == jnp.float64 else tol32
     assert np.max(np.abs(np.asarray(qx) - qn)) < tol_qpos
     assert np.max(np.abs(np.asarray(vx) - vn)) < tol_qvel
     assert np.max(np.abs(qn[-1] - q0)) > 10 * tol_qpos  # the bodies moved: the comparison is not vacuous
