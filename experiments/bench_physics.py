@@ -18,8 +18,10 @@ its load average (before and after), versions and the git commit are written bes
 to ``results/benchmarks/physics.json`` and ``physics.md``.
 
     python experiments/bench_physics.py                   # the default, about 10 minutes on 2 quiet cores
-    python experiments/bench_physics.py --tasks halfcheetah hopper walker2d ant humanoid inverted_pendulum \\
-        --steps 400 --ddpg-steps 20000
+    # what results/benchmarks/physics.tasks.* holds: the other four tasks, and learning checks on two more
+    python experiments/bench_physics.py --tasks walker2d ant humanoid inverted_pendulum \\
+        --backends mujoco spring generalized --ddpg-tasks --learn-tasks halfcheetah hopper \\
+        --out results/benchmarks/physics.tasks
 """
 
 from __future__ import annotations
@@ -185,7 +187,7 @@ def main(argv=None):
     p.add_argument("--ddpg-steps", type=int, default=2_000)
     p.add_argument("--learn-tasks", nargs="*", default=["inverted_pendulum"], choices=native.NAMES)
     p.add_argument("--learn-steps", type=int, default=20_000)
-    p.add_argument("--out", default="results/benchmarks/physics")
+    p.add_argument("--out", default="results/benchmarks/physics", help="writes OUT.json and OUT.md")
     a = p.parse_args(argv)
     if any(n < 1 for n in a.agents) or a.steps < 1:
         p.error("argument --agents and --steps must be positive")
@@ -224,8 +226,8 @@ def main(argv=None):
     res["provenance"] = provenance()
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    save_json(res, out.with_suffix(".json"))
-    out.with_suffix(".md").write_text(markdown(res))
+    save_json(res, f"{out}.json")
+    Path(f"{out}.md").write_text(markdown(res))
     print(f"wrote {out}.json and .md ({res['wall_s']:.0f} s)")
 
 
