@@ -2,13 +2,13 @@
 
 The env is a bridge: a 2 × N grid, start bottom-left, goal bottom-right (+1). The bottom row runs
 along a cliff: "down" from it falls (−1, the episode ends). Walking the bottom row is the shortest
-way, and the riskiest for an agent that keeps exploring; the top row is one step longer and safe.
+way, and the riskiest for an agent that keeps exploring; the top row is two steps longer and safe.
 Any gymnax ``Environment`` works the same way: ``ddqn_config(env_instance, ...)`` takes it, with
 its ``default_params`` (``max_steps_in_episode`` is the time limit, a truncation the learner
 bootstraps through).
 
     python examples/custom_gymnax_env.py           # 60,000 env steps, 4 seeds per criterion
-    python examples/custom_gymnax_env.py --tiny    # the tiny preset's size, 1 seed (what the tests run)
+    python examples/custom_gymnax_env.py --tiny    # 4,000 env steps, 1 seed (what the test suite runs)
 """
 
 from __future__ import annotations
@@ -100,7 +100,7 @@ def scripted_check(env: Bridge) -> float:
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--tiny", action="store_true", help="seconds: the tiny DDQN preset's size, 1 seed")
+    p.add_argument("--tiny", action="store_true", help="seconds: 4,000 env steps, 1 seed")
     p.add_argument("--alpha", type=float, default=0.2)
     args = p.parse_args(argv)
 

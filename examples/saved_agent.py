@@ -9,7 +9,7 @@ exploration. The command line does the same with ``ecjax sweep --keep params``, 
 ``ecjax render`` on folders written by ``ecjax sweep``.
 
     python examples/saved_agent.py                  # α-DDQN on CartPole, 50,000 env steps; results/saved_agent
-    python examples/saved_agent.py --tiny           # the tiny preset's size, in a temporary folder
+    python examples/saved_agent.py --tiny           # 4,000 env steps, in a temporary folder (what the tests run)
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from ecjax.sweeps.stats import ci90
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--tiny", action="store_true", help="seconds: the tiny preset's size, in a temporary folder")
+    p.add_argument("--tiny", action="store_true", help="seconds: 4,000 env steps, in a temporary folder")
     p.add_argument("--out", default="results", help="where the results folder goes (default: results)")
     args = p.parse_args(argv)
     size = dict(num_steps=4_000, eval_every=2_000, eval_steps=100) if args.tiny else dict(num_steps=50_000,
