@@ -197,6 +197,7 @@ def test_bad_input_is_refused_before_any_work():
     raised while tracing, before MuJoCo runs."""
     _one_line_error(lambda: control.make("pong", backend="mujoco"), "argument 'env'", "halfcheetah")
     _one_line_error(lambda: native.make("Hopper-v5"), "argument 'env'", "'hopper'")
+    _one_line_error(lambda: native.make(["hopper"]), "argument 'env'", "'hopper'")
     _one_line_error(lambda: control.make("hopper", backend="bullet"), "argument 'backend'", "'mujoco'")
     _one_line_error(lambda: control.make("hopper", backend="mujoco", frame_skip=2), "argument 'env_kwargs'")
     task = native.make("halfcheetah")

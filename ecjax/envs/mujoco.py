@@ -34,6 +34,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from flax import struct
 
@@ -176,8 +177,6 @@ def asset_path(xml: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- engine
-import mujoco  # noqa: E402  (after the task table, which needs no MuJoCo)
-
 # What crosses into and out of a step: every part of MuJoCo's state mj_step reads and advances, except the
 # inputs the task holds fixed (ctrl is set from the action each step; applied forces and mocap stay zero).
 STATE_SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS) | int(mujoco.mjtState.mjSTATE_WARMSTART)
@@ -378,9 +377,13 @@ class MujocoTask:
         return _from_bits(np.asarray(state.physics.raw))
 
 
-@functools.lru_cache(maxsize=None)
 def make(name: str) -> MujocoTask:
     """The native MuJoCo task ``name`` (one of :data:`NAMES`); cached, so a task is compiled once a process."""
     if not isinstance(name, str) or name not in SPECS:
         raise ValueError(f"argument 'env' must be one of {list(NAMES)} for backend 'mujoco'; got {name!r}")
+    return _make(name)
+
+
+@functools.lru_cache(maxsize=None)
+def _make(name: str) -> MujocoTask:
     return MujocoTask(name)
