@@ -1,6 +1,7 @@
 """The ``ecjax`` command: run a sweep from the shell, summarise it, plot it, and re-run one of its rows.
 
-    ecjax sweep cliff-qlearning --grid alpha=0:0.5:11 --grid criterion=0,1,2 --seeds 100 --name my_sweep
+    ecjax list                              # the experiments and their config keys (type, default, doc)
+    ecjax sweep cliff-qlearning --grid alpha=0:0.5:11 --grid criterion=standard,expected,surrogate --seeds 100 --name my_sweep
     ecjax sweep ddpg --config study.toml --devices all --budget 8GiB
     ecjax show results/my_sweep             # mean and 90% CI per grid point
     ecjax plot results/my_sweep             # curves per grid point -> results/my_sweep/plot.png
@@ -30,6 +31,7 @@ Command-line ``--set key=value`` and ``--grid`` entries override the file's.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tomllib
@@ -67,26 +69,50 @@ def _ddpg(settings: dict[str, Any]):
     return ddpg.train, ddpg.ddpg_config(kw.pop("env"), **kw)
 
 
-def _keys(module: str, cls: str, add: tuple[str, ...], drop: tuple[str, ...]) -> Callable[[], list[str]]:
-    """The config keys an experiment takes: its config class's fields, plus its builder's own arguments."""
-    def keys() -> list[str]:
-        import dataclasses
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """One experiment the command knows: a line saying what it is, ``make(settings) -> (train, config)``,
+    and its config builder (``module:function``, ``module:ConfigClass``), from whose signature and
+    field declarations its keys, types, defaults and docs are read (:func:`ecjax.sweeps.fields.arguments`)."""
+
+    what: str
+    make: Callable[[dict[str, Any]], tuple[Callable, Any]]
+    builder: str
+    config: str
+    drop: tuple[str, ...] = ()
+    extra: Callable[[], tuple[Any, ...]] = tuple
+
+    def arguments(self) -> list:
+        """The experiment's config keys as :class:`ecjax.sweeps.fields.Argument` rows, in signature order."""
         import importlib
 
-        names = {f.name for f in dataclasses.fields(getattr(importlib.import_module(module), cls))}
-        return sorted((names | set(add)) - set(drop))
-    return keys
+        from ecjax.sweeps import fields
+
+        (mod, fn), (cmod, cls) = self.builder.split(":"), self.config.split(":")
+        return fields.arguments(getattr(importlib.import_module(mod), fn), getattr(importlib.import_module(cmod), cls),
+                                drop=self.drop, extra=self.extra())
+
+    def keys(self) -> list[str]:
+        return sorted(a.name for a in self.arguments())
 
 
-EXPERIMENTS: dict[str, Callable[[dict[str, Any]], tuple[Callable, Any]]] = {
-    "cliff-qlearning": _cliff_qlearning,   # tabular Q / Expected / Surrogate α-Q-learning on T-Cliff-Walking
-    "ddqn": _ddqn,                         # α-DDQN on a gymnax env (MinAtar, classic control, T-Cliff one-hot)
-    "ddpg": _ddpg,                         # σ-DDPG on a Brax task or a toy task
-}
-KEYS: dict[str, Callable[[], list[str]]] = {
-    "cliff-qlearning": _keys("ecjax.tabular.qlearning", "QLearningConfig", ("gamma", "layout"), ("mdp",)),
-    "ddqn": _keys("ecjax.deep.ddqn", "DDQNConfig", ("env_kwargs",), ("env_params", "env_name")),
-    "ddpg": _keys("ecjax.deep.ddpg", "DDPGConfig", ("backend", "env_kwargs"), ("env_name",)),
+def _cliff_extra() -> tuple:
+    """The CLI's own keys for cliff-qlearning: the T-Cliff-Walking MDP's arguments."""
+    from ecjax.envs.cliff import DEFAULT_LAYOUT, LAYOUTS
+    from ecjax.sweeps.fields import Argument
+
+    return (Argument("gamma", "float", "0.99", "T-Cliff-Walking's discount γ"),
+            Argument("layout", "str", repr(DEFAULT_LAYOUT), f"the layout: one of {', '.join(LAYOUTS)}"))
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "cliff-qlearning": Experiment("tabular Q / Expected / Surrogate α-Q-learning on T-Cliff-Walking", _cliff_qlearning,
+                                  "ecjax.tabular.qlearning:qlearning_config", "ecjax.tabular.qlearning:QLearningConfig",
+                                  drop=("mdp",), extra=_cliff_extra),
+    "ddqn": Experiment("α-DDQN on a gymnax env (MinAtar, classic control, T-Cliff one-hot)", _ddqn,
+                       "ecjax.deep.ddqn:ddqn_config", "ecjax.deep.ddqn:DDQNConfig"),
+    "ddpg": Experiment("σ-DDPG on a Brax task or a toy task", _ddpg,
+                       "ecjax.deep.ddpg:ddpg_config", "ecjax.deep.ddpg:DDPGConfig"),
 }
 
 
@@ -146,10 +172,11 @@ def resolve(args) -> dict[str, Any]:
     for item in args.set or []:
         k, v = _key_value(item, "--set")
         settings[k] = _value(v)
-    unknown = sorted(set(settings) - set(KEYS[experiment]()))
+    valid = EXPERIMENTS[experiment].keys()
+    unknown = sorted(set(settings) - set(valid))
     if unknown:
         raise ValueError(f"argument --set / [config]: experiment '{experiment}' has no key(s) {unknown}; valid keys: "
-                         f"{', '.join(KEYS[experiment]())}")
+                         f"{', '.join(valid)} (ecjax list {experiment}: their types, defaults and docs)")
     grid_spec = {k: parse_axis(k, v) for k, v in spec.get("grid", {}).items()}
     for item in args.grid or []:
         k, v = _key_value(item, "--grid")
@@ -184,13 +211,44 @@ def build(spec: dict[str, Any]):
     from ecjax.sweeps import axis, grid
 
     try:
-        run, cfg = EXPERIMENTS[spec["experiment"]](spec["settings"])
+        run, cfg = EXPERIMENTS[spec["experiment"]].make(spec["settings"])
     except TypeError as e:  # a value of the wrong kind for a config field (e.g. a list for a number)
         raise ValueError(f"argument --set / [config]: {e}") from None
     return run, cfg, grid(*[axis(name, values) for name, values in spec["grid"].items()])
 
 
 # ---------------------------------------------------------------------------------------- commands
+def one_line(text: str, width: int = 100) -> str:
+    """``text`` cut to ``width`` characters at a word, with an ellipsis where it was cut."""
+    text = " ".join(text.split())
+    if len(text) <= width:
+        return text
+    return text[:width - 1].rsplit(" ", 1)[0] + " …"
+
+
+def list_lines(names: list[str]) -> list[str]:
+    """``ecjax list``'s lines: per experiment, its line and each config key with type, default and doc."""
+    lines = []
+    for name in names:
+        ex = EXPERIMENTS[name]
+        args = ex.arguments()
+        w_name, w_type = max(len(a.name) for a in args), max(len(a.type) for a in args)
+        w_default = min(max(len(a.default) for a in args), 24)
+        lines += [f"{name}: {ex.what}", f"  (ecjax sweep {name} --set KEY=VALUE --grid KEY=A,B,C; built by "
+                  f"{ex.builder.replace(':', '.')})"]
+        lines += [f"  {a.name:<{w_name}}  {a.type:<{w_type}}  {one_line(a.default, 24):<{w_default}}  {one_line(a.doc)}"
+                  for a in args]
+        lines.append("")
+    return lines[:-1]
+
+
+def cmd_list(args) -> int:
+    if args.experiment is not None and args.experiment not in EXPERIMENTS:
+        raise ValueError(f"argument EXPERIMENT must be one of {sorted(EXPERIMENTS)}; got {args.experiment!r}")
+    print("\n".join(list_lines([args.experiment] if args.experiment else list(EXPERIMENTS))))
+    return 0
+
+
 def cmd_sweep(args) -> int:
     import datetime
 
@@ -578,6 +636,9 @@ def _agent_parsers(sub) -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="ecjax", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
+    ls = sub.add_parser("list", help="the experiments and their config keys: type, default, one line each")
+    ls.add_argument("experiment", nargs="?", default=None, help=f"one of {sorted(EXPERIMENTS)} (default: all)")
+    ls.set_defaults(fn=cmd_list)
     s = sub.add_parser("sweep", help="run a sweep and save it under results/NAME/")
     s.add_argument("experiment", nargs="?", default=None, help=f"one of {sorted(EXPERIMENTS)} (or the config's)")
     s.add_argument("--config", help="a TOML file: experiment, seeds, [config], [grid]")

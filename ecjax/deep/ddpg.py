@@ -40,7 +40,7 @@ from flax import struct
 from ecjax import _checks
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
-from ecjax.sweeps import agents, metrics, progress
+from ecjax.sweeps import agents, fields, metrics, progress
 from ecjax.envs import control
 
 
@@ -51,63 +51,69 @@ L2_SCALE = {"sum": 1.0, "tf": 0.5}
 UPDATE_ORDERS = ("critic_first", "simultaneous")
 
 
-@struct.dataclass
+_F32 = "float32"
+P = fields.param
+_POSITIVE = fields.within(0.0, np.inf, lo_open=True)
+
+
+@fields.config
 class DDPGConfig:
     """One σ-DDPG agent.
 
-    Leaves (vmappable sweep axes): ``sigma`` (the exploration noise std, per action dimension,
-    on the [-1, 1] action scale), ``criterion`` (0 DDPG, 1 Expected, 2 Surrogate), ``actor_lr``,
-    ``critic_lr``, ``critic_l2``, ``tau``, ``gamma``, ``ou_theta``, ``ou_dt`` and ``test_sigmas [B]``
-    (smaller noise levels the learned μ is also tested with).
-
-    Static: the env, ``noise`` (``"gaussian"`` or ``"ou"``), ``hidden`` and ``layer_norm``,
-    ``num_steps`` (env steps per agent, all its envs together), ``num_envs``, ``buffer_size``,
-    ``batch_size``, ``learning_starts``, ``train_every`` (acting steps per unit, all envs stepping
-    together) and ``updates_per_train`` (gradient steps in the burst after each unit's acting steps:
-    ``updates_per_train / (train_every · num_envs)`` updates per env step; the reference's 50 per 100
-    env steps is ``train_every=100, updates_per_train=50`` with one env), ``l2_convention`` (the
-    critic's weight decay: ``"sum"``, ``critic_l2 · Σw²``, ecjax's default; ``"tf"``, ``critic_l2 · Σw²/2``,
-    the reference's TensorFlow ``l2_regularizer``), ``update_order`` (``"critic_first"``, ecjax's
-    default: the critic steps, then the actor's gradient goes through the critic just updated;
-    ``"simultaneous"``, the reference's: both gradients from the critic before the update, then both
-    applied), ``d1``/``d2`` (Expected's noise draws for the target and the actor), ``max_episode_steps``
-    (the time limit: a truncation, bootstrapped through), ``eval_every``, ``eval_envs`` and
-    ``eval_steps``, ``reset_every`` (acting steps between refreshes of the reset states) and
-    ``random_warmup`` (uniform chosen actions before learning starts, see :func:`act`).
+    Leaves are vmappable sweep axes (``cfg.replace(sigma=...)``, ``grid(sigma=[...])``); static fields
+    fix shapes and choices (one compiled program per value).  Where ecjax's defaults and the authors'
+    reference code differ, a static setting selects the reference's (module docstring).  Build it with
+    :func:`ddpg_config`, which makes the task and casts every leaf to its dtype.
     """
 
-    sigma: jax.Array = 0.2
-    criterion: jax.Array = crit.field()
-    actor_lr: jax.Array = 1e-4
-    critic_lr: jax.Array = 1e-3
-    critic_l2: jax.Array = 1e-2
-    tau: jax.Array = 0.01
-    gamma: jax.Array = 0.99
-    ou_theta: jax.Array = 0.15
-    ou_dt: jax.Array = 0.01
-    test_sigmas: jax.Array = struct.field(default_factory=lambda: jnp.zeros(0))
-    env: Any = struct.field(pytree_node=False, default=None)
-    env_name: str = struct.field(pytree_node=False, default="")
-    noise: str = struct.field(pytree_node=False, default="gaussian")
-    hidden: tuple = struct.field(pytree_node=False, default=(64, 64))
-    layer_norm: bool = struct.field(pytree_node=False, default=True)
-    num_steps: int = struct.field(pytree_node=False, default=100_000)
-    num_envs: int = struct.field(pytree_node=False, default=1)
-    buffer_size: int = struct.field(pytree_node=False, default=100_000)
-    batch_size: int = struct.field(pytree_node=False, default=64)
-    learning_starts: int = struct.field(pytree_node=False, default=1_000)
-    train_every: int = struct.field(pytree_node=False, default=1)
-    updates_per_train: int = struct.field(pytree_node=False, default=1)
-    l2_convention: str = struct.field(pytree_node=False, default="sum")
-    update_order: str = struct.field(pytree_node=False, default="critic_first")
-    d1: int = struct.field(pytree_node=False, default=10)
-    d2: int = struct.field(pytree_node=False, default=10)
-    max_episode_steps: int = struct.field(pytree_node=False, default=1_000)
-    eval_every: int = struct.field(pytree_node=False, default=10_000)
-    eval_envs: int = struct.field(pytree_node=False, default=4)
-    eval_steps: int = struct.field(pytree_node=False, default=1_000)
-    reset_every: int = struct.field(pytree_node=False, default=32)
-    random_warmup: bool = struct.field(pytree_node=False, default=False)
+    sigma: jax.Array = P(0.2, "the exploration noise std per action dimension, on the [-1, 1] action scale",
+                         dtype=_F32, check=fields.within(0.0, np.inf))
+    criterion: jax.Array = P(crit.STANDARD, "the learner: 0 DDPG, 1 Expected σ-DDPG, 2 Surrogate σ-DDPG",
+                             dtype="int32", encode=crit.criterion_index, names=crit.NAMES)
+    actor_lr: jax.Array = P(1e-4, "the actor's Adam learning rate", dtype=_F32, check=_POSITIVE)
+    critic_lr: jax.Array = P(1e-3, "the critic's Adam learning rate", dtype=_F32, check=_POSITIVE)
+    critic_l2: jax.Array = P(1e-2, "the critic's weight decay λ (see l2_convention)", dtype=_F32,
+                             check=fields.within(0.0, np.inf))
+    tau: jax.Array = P(0.01, "the soft target update rate", dtype=_F32, check=fields.within(0.0, 1.0, lo_open=True))
+    gamma: jax.Array = P(0.99, "the discount γ", dtype=_F32, check=fields.within(0.0, 1.0, hi_open=True))
+    ou_theta: jax.Array = P(0.15, "the OU noise's mean reversion θ (noise='ou' only)", dtype=_F32,
+                            check=fields.within(0.0, np.inf))
+    ou_dt: jax.Array = P(0.01, "the OU noise's time step dt (noise='ou' only)", dtype=_F32, check=_POSITIVE)
+    test_sigmas: jax.Array = P((), "smaller noise levels the learned μ is also tested with", dtype=_F32,
+                               shape="[B]", check=fields.within(0.0, np.inf))
+    env: Any = P(None, "the task (Brax's API: reset, step, observation_size, action_size)", static=True,
+                 internal=True)
+    env_name: str = P("", "the task's name", static=True, internal=True)
+    noise: str = P("gaussian", "the exploration noise, 'gaussian' (i.i.d.) or 'ou' (Ornstein-Uhlenbeck)",
+                   static=True, check=fields.one_of(("gaussian", "ou")))
+    hidden: tuple = P((64, 64), "hidden widths of the actor and the critic", static=True)
+    layer_norm: bool = P(True, "layer norm before each hidden ReLU", static=True)
+    num_steps: int = P(100_000, "env steps per agent, all its envs together", static=True, check=fields.at_least(1))
+    num_envs: int = P(1, "envs stepped together", static=True, check=fields.at_least(1))
+    buffer_size: int = P(100_000, "replay capacity (transitions)", static=True, check=fields.at_least(1))
+    batch_size: int = P(64, "transitions per gradient step", static=True, check=fields.at_least(1))
+    learning_starts: int = P(1_000, "env steps before the first update", static=True, check=fields.at_least(0))
+    train_every: int = P(1, "acting steps per unit, all envs stepping together", static=True,
+                         check=fields.at_least(1))
+    updates_per_train: int = P(1, "gradient steps in the burst after each unit's acting steps (the reference: "
+                               "train_every=100, updates_per_train=50)", static=True, check=fields.at_least(1))
+    l2_convention: str = P("sum", "the critic's weight decay: 'sum', critic_l2·Σw² (ecjax), or 'tf', critic_l2·Σw²/2 "
+                           "(the reference's TensorFlow l2_regularizer)", static=True,
+                           check=fields.one_of(tuple(L2_SCALE)))
+    update_order: str = P("critic_first", "'critic_first' (the actor's gradient through the critic just updated) "
+                          "or 'simultaneous' (both gradients from the critic before the update, the reference's)",
+                          static=True, check=fields.one_of(UPDATE_ORDERS))
+    d1: int = P(10, "Expected's noise draws for the critic target", static=True, check=fields.at_least(1))
+    d2: int = P(10, "Expected's noise draws for the actor objective", static=True, check=fields.at_least(1))
+    max_episode_steps: int = P(1_000, "the time limit: a truncation, bootstrapped through", static=True,
+                               check=fields.at_least(1))
+    eval_every: int = P(10_000, "env steps between evaluations (divides num_steps)", static=True,
+                        check=fields.at_least(1))
+    eval_envs: int = P(4, "test episodes per noise level at each evaluation", static=True, check=fields.at_least(1))
+    eval_steps: int = P(1_000, "steps each test env runs", static=True, check=fields.at_least(1))
+    reset_every: int = P(32, "acting steps between refreshes of the pool of reset states", static=True,
+                         check=fields.at_least(1))
+    random_warmup: bool = P(False, "uniform chosen actions before learning starts (see act())", static=True)
 
     @property
     def obs_size(self) -> int:
@@ -124,54 +130,92 @@ class DDPGConfig:
         return {n: f"noise is {self.noise!r} (the OU parameters act only with noise='ou')" for n in ("ou_theta", "ou_dt")}
 
     def check(self) -> None:
-        """Refuses bad values before anything is compiled (see :mod:`ecjax._checks`)."""
-        _checks.check_scalars(self, ("sigma", "criterion", "actor_lr", "critic_lr", "critic_l2", "tau", "gamma",
-                                     "ou_theta", "ou_dt"))
+        """Refuses bad values before anything is compiled: each field's declared check, then the ones
+        across fields (see :mod:`ecjax._checks`)."""
         if self.env is None:
             raise ValueError("argument 'env' is missing; build the config with ddpg_config(env_name, ...)")
-        _checks.check_range("sigma", self.sigma, 0.0, np.inf)
-        if _checks.is_concrete(self.criterion):
-            crit.criterion_index(np.asarray(self.criterion).item())
-        for name in ("actor_lr", "critic_lr", "ou_dt"):
-            _checks.check_range(name, getattr(self, name), 0.0, np.inf, lo_open=True)
-        _checks.check_range("critic_l2", self.critic_l2, 0.0, np.inf)
-        _checks.check_range("tau", self.tau, 0.0, 1.0, lo_open=True)
-        _checks.check_range("gamma", self.gamma, 0.0, 1.0, hi_open=True)
-        _checks.check_range("ou_theta", self.ou_theta, 0.0, np.inf)
-        if np.size(self.test_sigmas):
-            _checks.check_range("test_sigmas", self.test_sigmas, 0.0, np.inf)
-        if self.noise not in ("gaussian", "ou"):
-            raise ValueError(f"argument 'noise' must be 'gaussian' or 'ou'; got {self.noise!r}")
-        if self.l2_convention not in L2_SCALE:
-            raise ValueError(f"argument 'l2_convention' must be one of {list(L2_SCALE)}; got {self.l2_convention!r}")
-        if self.update_order not in UPDATE_ORDERS:
-            raise ValueError(f"argument 'update_order' must be one of {list(UPDATE_ORDERS)}; "
-                             f"got {self.update_order!r}")
-        for name in ("d1", "d2", "max_episode_steps", "eval_envs", "eval_steps", "reset_every", "updates_per_train"):
-            _checks.check_positive_int(name, getattr(self, name))
+        fields.check_declared(self)
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"argument 'hidden' must be a non-empty tuple of positive widths; got {self.hidden!r}")
         replay.check_schedule(self)
 
 
-def ddpg_config(env, sigma=0.2, criterion="standard", backend=None, env_kwargs=None, **kw) -> DDPGConfig:
-    """A checked :class:`DDPGConfig`; ``env`` a name of :data:`ecjax.envs.control.NAMES` or a task object
-    with Brax's API (``reset``, ``step``, ``observation_size``, ``action_size``)."""
+class NamedTask:
+    """A physics task of :data:`ecjax.envs.control.BRAX` by name (on any backend: Brax's or the native
+    MuJoCo one), made (:func:`ecjax.envs.control.make`) on first use and shared by every handle with the
+    same name, backend and kwargs.
+
+    A config holds the handle, so that building one imports and loads nothing (Brax's import, its system
+    loading and the abstract traces took 2-3 s of a build here); tracing ``train`` makes the task, and every
+    attribute (``reset``, ``step``, ``observation_size``, ``sys``) is the made task's, so the numbers
+    are the task's own.  Handles compare and hash by (name, backend, kwargs): two configs of the same
+    task share one compiled program.
+    """
+
+    _made: dict[tuple, Any] = {}
+
+    def __init__(self, name: str, backend: str | None = None, kwargs: dict[str, Any] | None = None):
+        # the default backend named, so that a default and an explicit choice of it are the same task
+        self.name, self.kwargs = name, dict(kwargs or {})
+        self.backend = control.default_backend(name) if backend is None else backend
+
+    def _key(self) -> tuple:
+        return self.name, self.backend, tuple(sorted((k, repr(v)) for k, v in self.kwargs.items()))
+
+    def make(self) -> Any:
+        """The task itself (made once per process and key)."""
+        key = self._key()
+        if key not in NamedTask._made:
+            NamedTask._made[key] = control.make(self.name, backend=self.backend, **self.kwargs)
+        return NamedTask._made[key]
+
+    def __getattr__(self, attr: str) -> Any:
+        if attr.startswith("__") or attr in ("name", "backend", "kwargs"):
+            raise AttributeError(attr)  # protocols (numpy's, copy's) and an unset handle are not the task's
+        return getattr(self.make(), attr)
+
+    def __eq__(self, other: Any) -> bool:
+        return isinstance(other, NamedTask) and self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def __repr__(self) -> str:
+        return f"NamedTask({self.name!r}, backend={self.backend!r}, kwargs={self.kwargs!r})"
+
+
+def _task(env, backend, env_kwargs) -> tuple[Any, str]:
+    """``(task, name)`` of the builder's ``env``: a toy task made at once, a physics task as a :class:`NamedTask`
+    (made at once only when ``env_kwargs`` are given, so that its constructor checks them before any work;
+    its sizes are the task's own by construction), or the given task object, checked (:func:`_check_task`)."""
+    if isinstance(env, str) and env in control.BRAX:
+        if backend is not None and backend not in control.BACKENDS:
+            raise ValueError(f"argument 'backend' must be one of {list(control.BACKENDS)}; got {backend!r}")
+        task = NamedTask(env, backend, env_kwargs)
+        if env_kwargs:
+            task.make()
+        return task, env
     if isinstance(env, str):
-        task, name = control.make(env, backend=backend, **(env_kwargs or {})), env
-    elif all(hasattr(env, a) for a in ("reset", "step", "observation_size", "action_size")):
-        task, name = env, type(env).__name__
-    else:
-        raise ValueError(f"argument 'env' must be one of {list(control.NAMES)} or a task with Brax's API; got {env!r}")
-    _check_task(task)
-    f32 = ("actor_lr", "critic_lr", "critic_l2", "tau", "gamma", "ou_theta", "ou_dt", "test_sigmas")
-    _checks.check_numbers(sigma=sigma, **{k: v for k, v in kw.items() if k in f32})
-    cfg = DDPGConfig(env=task, env_name=name, **kw)
-    cfg = cfg.replace(sigma=jnp.asarray(sigma, jnp.float32),
-                      criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32),
-                      **{k: jnp.asarray(getattr(cfg, k), jnp.float32) for k in f32})
-    cfg.check()
-    return cfg
+        task = control.make(env, backend=backend, **(env_kwargs or {}))  # refuses an unknown name
+        _check_task(task)
+        return task, env
+    if all(hasattr(env, a) for a in ("reset", "step", "observation_size", "action_size")):
+        _check_task(env)
+        return env, type(env).__name__
+    raise ValueError(f"argument 'env' must be one of {list(control.NAMES)} or a task with Brax's API; got {env!r}")
+
+
+@fields.builder(DDPGConfig, env=f"a task of ecjax.envs.control.NAMES ({', '.join(control.NAMES)}) or a task "
+                "object with Brax's API (reset, step, observation_size, action_size)",
+                backend=f"the Brax backend, one of {', '.join(control.BACKENDS)}; None: "
+                        "ecjax.envs.control.default_backend(env) (Brax tasks only)",
+                env_kwargs="keyword arguments of the task's constructor")
+def ddpg_config(env: str | object, *, backend: str | None = None, env_kwargs: dict | None = None,
+                **kw) -> DDPGConfig:
+    """A checked :class:`DDPGConfig`: every leaf cast to its dtype.  A Brax task is made when ``train``
+    is first traced (see :class:`NamedTask`), so building a config takes milliseconds."""
+    task, name = _task(env, backend, env_kwargs)
+    return fields.build(DDPGConfig, env=task, env_name=name, **kw)
 
 
 def _check_task(task) -> None:

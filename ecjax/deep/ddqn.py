@@ -35,62 +35,71 @@ from ecjax import _checks
 from ecjax._numerics import pairwise_mean
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
-from ecjax.sweeps import agents, metrics, progress
+from ecjax.sweeps import agents, fields, metrics, progress
 from ecjax.deep.networks import q_network
 from ecjax.envs import gym
 
 
-@struct.dataclass
+_F32, _I32 = "float32", "int32"
+P = fields.param
+
+
+@fields.config
 class DDQNConfig:
     """One α-DDQN agent.
 
-    Leaves (vmappable sweep axes): ``env_params``, ``pi0 [A]``, ``alpha``, ``criterion``
-    (0 DDQN, 1 Expected, 2 Surrogate), ``lr``, ``gamma``, ``target_period`` (env steps
-    between θ⁻ ← θ), ``max_grad_norm``, ``eps_start``, ``eps_anneal_steps`` (env steps of the
-    linear ε schedule ``eps_start -> alpha``; 0: ε = α from the start), ``eval_eps`` (the test
-    ε, 0.001) and ``betas [B]`` (smaller explorations also tested).
-
-    Static (shapes and choices): the env, network and widths, ``num_steps`` (env steps per
-    agent, over all its envs), ``num_envs``, ``buffer_size``, ``batch_size``, ``learning_starts``
-    (env steps before the first update), ``train_every`` (acting steps per update; each acting
-    step steps all ``num_envs`` envs), ``eval_every`` (env steps between evaluations),
-    ``eval_envs`` × ``eval_steps`` (each evaluation runs that many envs that many steps per ε
-    and averages the episodes they finish), ``target_alpha``, ``surrogate_stores`` (the action
-    Surrogate stores: ``"behaviour"``, the agent's own ε'-greedy action, so that its data come from
-    M_α while ε anneals too, or ``"greedy"``, argmax q whatever ε_t, as the paper's code does; see
-    :func:`explore`), ``obs_dtype`` (how the buffer
-    stores observations) and ``loss`` (``"huber"`` or ``"mse"``).
+    Leaves are vmappable sweep axes (``cfg.replace(lr=...)``, ``grid(lr=[...])``); static fields fix
+    shapes and choices (one compiled program per value).  Build it with :func:`ddqn_config`, which
+    sets the env fields and casts every leaf to its dtype.
     """
 
-    env_params: Any
-    pi0: jax.Array
-    alpha: jax.Array = 0.01
-    criterion: jax.Array = crit.field()
-    lr: jax.Array = 1e-4
-    gamma: jax.Array = 0.99
-    target_period: jax.Array = 1000
-    max_grad_norm: jax.Array = 10.0
-    eps_start: jax.Array = 1.0
-    eps_anneal_steps: jax.Array = 0
-    eval_eps: jax.Array = 0.001
-    betas: jax.Array = struct.field(default_factory=lambda: jnp.zeros(0))
-    env: Any = struct.field(pytree_node=False, default=None)
-    env_name: str = struct.field(pytree_node=False, default="")
-    network: str = struct.field(pytree_node=False, default="minatar")
-    hidden: tuple = struct.field(pytree_node=False, default=(128,))
-    num_steps: int = struct.field(pytree_node=False, default=100_000)
-    num_envs: int = struct.field(pytree_node=False, default=1)
-    buffer_size: int = struct.field(pytree_node=False, default=10_000)
-    batch_size: int = struct.field(pytree_node=False, default=32)
-    learning_starts: int = struct.field(pytree_node=False, default=1_000)
-    train_every: int = struct.field(pytree_node=False, default=4)
-    eval_every: int = struct.field(pytree_node=False, default=10_000)
-    eval_envs: int = struct.field(pytree_node=False, default=8)
-    eval_steps: int = struct.field(pytree_node=False, default=1_000)
-    target_alpha: str = struct.field(pytree_node=False, default="final")
-    surrogate_stores: str = struct.field(pytree_node=False, default="behaviour")
-    obs_dtype: str = struct.field(pytree_node=False, default="float32")
-    loss: str = struct.field(pytree_node=False, default="huber")
+    env_params: Any = P(doc="the gymnax env's parameters (a pytree; its leaves are sweepable, e.g. "
+                            "``env_params.masspole``)", internal=True)
+    pi0: jax.Array = P(None, "the exploration policy π0 over the game's actions; None: uniform", dtype=_F32,
+                       shape="[A]")
+    alpha: jax.Array = P(0.01, "the exploration α of M_α: ε-greedy towards π0 with ε = α once annealed",
+                         dtype=_F32, check=fields.within(0.0, 1.0))
+    criterion: jax.Array = P(crit.STANDARD, "the learner: 0 DDQN, 1 Expected α-DDQN, 2 Surrogate α-DDQN",
+                             dtype=_I32, encode=crit.criterion_index, names=crit.NAMES)
+    lr: jax.Array = P(1e-4, "Adam's learning rate", dtype=_F32, check=fields.within(0.0, np.inf, lo_open=True))
+    gamma: jax.Array = P(0.99, "the discount γ", dtype=_F32, check=fields.within(0.0, 1.0, hi_open=True))
+    target_period: jax.Array = P(1000, "env steps between target syncs θ⁻ ← θ", dtype=_I32,
+                                 check=fields.within(1, np.inf))
+    max_grad_norm: jax.Array = P(10.0, "the global gradient-norm clip", dtype=_F32,
+                                 check=fields.within(0.0, np.inf, lo_open=True))
+    eps_start: jax.Array = P(1.0, "ε at step 0 of the linear schedule eps_start -> alpha", dtype=_F32,
+                             check=fields.within(0.0, 1.0))
+    eps_anneal_steps: jax.Array = P(0, "env steps of the ε schedule; 0: ε = α from the start", dtype=_F32,
+                                    check=fields.within(0.0, np.inf))
+    eval_eps: jax.Array = P(0.001, "the test ε", dtype=_F32, check=fields.within(0.0, 1.0))
+    betas: jax.Array = P((), "smaller explorations ε = β also tested", dtype=_F32, shape="[B]",
+                         check=fields.within(0.0, 1.0))
+    env: Any = P(None, "the gymnax Environment", static=True, internal=True)
+    env_name: str = P("", "the env's name", static=True, internal=True)
+    network: str = P(None, "the Q-network: 'minatar' (MinAtar's conv net) or 'mlp'; None: 'minatar' for "
+                     "MinAtar games, else 'mlp'", static=True, check=fields.one_of(("minatar", "mlp")))
+    hidden: tuple = P(None, "hidden widths; None: (128,) on MinAtar games, else (64, 64)",
+                      static=True)
+    num_steps: int = P(100_000, "env steps per agent, over all its envs", static=True, check=fields.at_least(1))
+    num_envs: int = P(1, "envs stepped together", static=True, check=fields.at_least(1))
+    buffer_size: int = P(10_000, "replay capacity (transitions)", static=True, check=fields.at_least(1))
+    batch_size: int = P(32, "transitions per gradient step", static=True, check=fields.at_least(1))
+    learning_starts: int = P(1_000, "env steps before the first update", static=True, check=fields.at_least(0))
+    train_every: int = P(4, "acting steps per update (each steps all num_envs envs)", static=True, check=fields.at_least(1))
+    eval_every: int = P(10_000, "env steps between evaluations (divides num_steps)", static=True, check=fields.at_least(1))
+    eval_envs: int = P(8, "envs per test ε at each evaluation", static=True, check=fields.at_least(1))
+    eval_steps: int = P(1_000, "steps each evaluation env runs; its finished episodes are averaged", static=True,
+                        check=fields.at_least(1))
+    target_alpha: str = P("final", "the α of Expected's target while ε anneals: 'final' (the constant α, as the "
+                          "paper's code) or 'current' (the ε stored with the transition)", static=True,
+                          check=fields.one_of(("final", "current")))
+    surrogate_stores: str = P("behaviour", "the action Surrogate stores: 'behaviour' (the agent's own ε'-greedy "
+                              "action: data of M_α while ε anneals too) or 'greedy' (argmax q, as the paper's "
+                              "code); see explore()", static=True, check=fields.one_of(("behaviour", "greedy")))
+    obs_dtype: str = P(None, "how the buffer stores observations, 'float32' or 'uint8'; None: 'uint8' for 0/1 "
+                       "observations (MinAtar, T-Cliff), else 'float32'", static=True,
+                       check=fields.one_of(("float32", "uint8")))
+    loss: str = P("huber", "the TD loss, 'huber' (δ = 1) or 'mse'", static=True, check=fields.one_of(("huber", "mse")))
 
     @property
     def num_actions(self) -> int:
@@ -103,53 +112,30 @@ class DDQNConfig:
         return {}
 
     def check(self) -> None:
-        """Refuses bad values before anything is compiled (see :mod:`ecjax._checks`)."""
-        _checks.check_scalars(self, ("alpha", "criterion", "lr", "gamma", "target_period", "max_grad_norm",
-                                     "eps_start", "eps_anneal_steps", "eval_eps"))
-        if self.env is None:
-            raise ValueError("argument 'env' is missing; build the config with ddqn_config(env_name, ...)")
+        """Refuses bad values before anything is compiled: each field's declared check, then the ones
+        across fields (see :mod:`ecjax._checks`)."""
+        if self.env is None or self.network is None or self.hidden is None or self.obs_dtype is None:
+            raise ValueError("argument 'env' is missing (or the settings it chooses); build the config with "
+                             "ddqn_config(env, ...)")
+        fields.check_declared(self)
         gym.check_params(self.env_name, self.env_params)
         A = self.num_actions
         if np.shape(self.pi0) != (A,):
             raise ValueError(f"argument 'pi0' must be a distribution over the game's {A} actions, shape ({A},); "
                              f"got shape {np.shape(self.pi0)}")
         _checks.check_distribution("pi0", self.pi0)
-        _checks.check_range("alpha", self.alpha, 0.0, 1.0)
-        if _checks.is_concrete(self.criterion):
-            crit.criterion_index(np.asarray(self.criterion).item())
-        _checks.check_range("lr", self.lr, 0.0, np.inf, lo_open=True)
-        _checks.check_range("gamma", self.gamma, 0.0, 1.0, hi_open=True)
-        if _checks.is_concrete(self.target_period) and np.any(np.asarray(self.target_period) < 1):
-            raise ValueError(f"argument 'target_period' must be >= 1 env step; got {np.asarray(self.target_period)}")
-        _checks.check_range("max_grad_norm", self.max_grad_norm, 0.0, np.inf, lo_open=True)
-        _checks.check_range("eps_start", self.eps_start, 0.0, 1.0)
-        _checks.check_range("eps_anneal_steps", self.eps_anneal_steps, 0.0, np.inf)
-        _checks.check_range("eval_eps", self.eval_eps, 0.0, 1.0)
-        if np.size(self.betas):
-            _checks.check_range("betas", self.betas, 0.0, 1.0)
-        for name in ("eval_envs", "eval_steps"):
-            _checks.check_positive_int(name, getattr(self, name))
         replay.check_schedule(self)
-        if self.target_alpha not in ("final", "current"):
-            raise ValueError(f"argument 'target_alpha' must be 'final' or 'current'; got {self.target_alpha!r}")
-        if self.surrogate_stores not in ("behaviour", "greedy"):
-            raise ValueError(f"argument 'surrogate_stores' must be 'behaviour' or 'greedy'; got {self.surrogate_stores!r}")
-        if self.obs_dtype not in ("float32", "uint8"):
-            raise ValueError(f"argument 'obs_dtype' must be 'float32' or 'uint8'; got {self.obs_dtype!r}")
-        if self.loss not in ("huber", "mse"):
-            raise ValueError(f"argument 'loss' must be 'huber' or 'mse'; got {self.loss!r}")
         network(self)
 
 
-_NUMERIC = ("lr", "gamma", "max_grad_norm", "eps_start", "eps_anneal_steps", "eval_eps", "betas", "target_period")
+@fields.builder(DDQNConfig, env=f"a game of ecjax.envs.gym.NAMES ({', '.join(gym.NAMES)}) or a gymnax "
+                "Environment instance (its default_params are used)",
+                env_kwargs="keyword arguments of the env's constructor (a named game only)")
+def ddqn_config(env: str | gymnax.Environment, *, env_kwargs: dict | None = None, **kw) -> DDQNConfig:
+    """A checked :class:`DDQNConfig`: every leaf cast to its dtype, the env's settings chosen.
 
-
-def ddqn_config(env, alpha=0.01, criterion="standard", pi0=None, env_kwargs=None, **kw) -> DDQNConfig:
-    """A checked :class:`DDQNConfig` (``pi0`` default uniform).
-
-    ``env`` is a game of :data:`ecjax.envs.gym.NAMES` or any gymnax ``Environment`` instance
-    (its ``default_params`` are used).  MinAtar games get MinAtar's network and a ``uint8``
-    buffer; everything else an MLP (64, 64) and a ``float32`` buffer.
+    MinAtar games get MinAtar's network and a ``uint8`` buffer; everything else an MLP (64, 64) and a
+    ``float32`` buffer (T-Cliff's one-hot observations a ``uint8`` one), unless given.
     """
     if isinstance(env, str):
         gym.check_name(env)
@@ -158,22 +144,17 @@ def ddqn_config(env, alpha=0.01, criterion="standard", pi0=None, env_kwargs=None
         e, params, env = env, env.default_params, getattr(env, "name", type(env).__name__)
     else:
         raise ValueError(f"argument 'env' must be one of {list(gym.NAMES)} or a gymnax Environment; got {env!r}")
-    _checks.check_numbers(alpha=alpha, pi0=pi0, **{k: v for k, v in kw.items() if k in _NUMERIC})
     A = e.num_actions
-    pi0 = jnp.full((A,), 1.0 / A, jnp.float32) if pi0 is None else jnp.asarray(pi0, jnp.float32)
-    if env not in gym.MINATAR:
-        kw.setdefault("network", "mlp")
-        kw.setdefault("hidden", (64, 64))
-    kw.setdefault("obs_dtype", "uint8" if gym.binary_observations(env) else "float32")
-    cfg = DDQNConfig(env_params=params, pi0=pi0, env=e, env_name=env, **kw)
-    cfg = cfg.replace(
-        alpha=jnp.asarray(alpha, jnp.float32), criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32),
-        **{k: jnp.asarray(getattr(cfg, k), jnp.float32)
-           for k in _NUMERIC[:-1]},
-        target_period=jnp.asarray(cfg.target_period, jnp.int32),
-    )
-    cfg.check()
-    return cfg
+    if kw.get("pi0") is None:
+        kw["pi0"] = jnp.full((A,), 1.0 / A, jnp.float32)
+    minatar = env in gym.MINATAR
+    if kw.get("network") is None:
+        kw["network"] = "minatar" if minatar else "mlp"
+    if kw.get("hidden") is None:
+        kw["hidden"] = (128,) if minatar else (64, 64)
+    if kw.get("obs_dtype") is None:
+        kw["obs_dtype"] = "uint8" if gym.binary_observations(env) else "float32"
+    return fields.build(DDQNConfig, env_params=params, env=e, env_name=env, **kw)
 
 
 def network(cfg: DDQNConfig):

@@ -18,17 +18,29 @@ on every combination of static values.  A config may also say which of its leave
 settings leave unused (``unused() -> {path: why}``, e.g. σ-DDPG's OU parameters under Gaussian
 noise): an axis over a leaf unused at every grid point is refused, since its rows would differ in
 name only.
+
+Declaring a config's fields (:func:`param`, :func:`config`, :func:`builder`): each hyperparameter
+is declared once, with its type (leaf dtype or static), default, check and one-line doc; the
+config's ``Attributes`` docstring, its builder's keyword signature, its ``check()`` and
+``ecjax list`` are all read from that one declaration.  The same coercion (:func:`coerce`) makes
+``cfg.replace(alpha=0.5)``, :func:`replace` and a grid axis put a scalar on an array field (an α(s)
+map) as a constant array of the field's shape and dtype.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import inspect
 import itertools
-from typing import Any
+import re
+from typing import Any, Callable
 
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
+from ecjax import _checks
 from ecjax.sweeps.grid import Axis, Grid
 
 #: Grids up to this many points are checked point by point; larger ones block by block.
@@ -59,11 +71,55 @@ def get(config: Any, path: str) -> Any:
 
 
 def replace(config: Any, path: str, value: Any) -> Any:
-    """A copy of ``config`` with the field at ``path`` replaced (``cfg.replace`` at every level)."""
+    """A copy of ``config`` with the field at ``path`` replaced (``cfg.replace`` at every level), the
+    value coerced to the field as :func:`coerce` says (a scalar on an α(s) map is a constant map)."""
     head, _, rest = path.partition(".")
     if not rest:
-        return config.replace(**{head: value})
+        return config.replace(**{head: coerce(config, head, value)})
     return config.replace(**{head: replace(getattr(config, head), rest, value)})
+
+
+def _is_array(x: Any) -> bool:
+    return hasattr(x, "shape") and hasattr(x, "dtype")
+
+
+def constant_shape(value_shape: tuple, field_shape: tuple) -> tuple | None:
+    """The shape a value of ``value_shape`` takes on an array field of ``field_shape``: the field's
+    shape for a scalar on a non-empty array field (α = 0.3 on an α(s) map), else ``None`` (kept as
+    given).  The one broadcasting rule of ``replace``, :func:`replace` and grid axes."""
+    if value_shape == () and field_shape != () and int(np.prod(field_shape)) > 0:
+        return tuple(field_shape)
+    return None
+
+
+def coerce(config: Any, name: str, value: Any) -> Any:
+    """``value`` as field ``name`` of ``config`` holds it: a criterion name encoded (``"expected"`` -> 1),
+    a list on a tuple-typed static field a tuple, and on an array leaf an array of the leaf's dtype, a
+    scalar broadcast to the leaf's shape (:func:`constant_shape`).  Values that already have the leaf's
+    shape and dtype (a sweep's traced values) come back unchanged; pytrees and Python-scalar leaves too."""
+    f = {g.name: g for g in dataclasses.fields(config)}.get(name)
+    if f is None:
+        return value  # dataclasses.replace names the unknown field
+    current = getattr(config, name)
+    if not f.metadata.get("pytree_node", True):
+        return tuple(value) if isinstance(value, list) and isinstance(current, tuple) else value
+    if _is_array(value) and _is_array(current) and value.dtype == current.dtype and \
+            tuple(value.shape) == tuple(current.shape):
+        return value
+    encode = f.metadata.get("encode")
+    if encode is not None and _checks.is_concrete(value) and np.ndim(value) == 0:
+        value = encode(value if isinstance(value, str) else np.asarray(value).item())  # refuses 1.5, "greedy"
+    if not _is_array(current) or (not _is_array(value) and not isinstance(value, (int, float, bool, str, list, tuple))):
+        return value
+    _checks.check_numbers(**{name: value})
+    dtype = np.dtype(current.dtype)
+    if dtype.kind in "iu" and _checks.is_concrete(value):
+        v = np.asarray(value, np.float64)
+        if not (np.isfinite(v) & (v == np.round(v))).all():
+            raise ValueError(f"argument '{name}' is an integer leaf ({dtype}); got {_shown(v)} (allowed: integers)")
+    out = jnp.asarray(value, dtype=current.dtype)
+    shape = constant_shape(tuple(out.shape), tuple(current.shape))
+    return out if shape is None else jnp.broadcast_to(out, shape)
 
 
 def is_static(config: Any, path: str) -> bool:
@@ -109,13 +165,16 @@ def _prepare_axis(config: Any, a: Axis) -> Axis:
             vals = vals.astype(np.int64)
         return Axis(a.name, vals, labels)
     want = np.shape(current)
-    if want and vals.ndim == 1 and vals.dtype.kind in "fiub":
+    shape = constant_shape(vals.shape[1:], want) if vals.dtype.kind in "fiub" else None
+    if shape is not None:
         # Scalars on an array field (α on an α(s) map): constant arrays, labelled by the exact scalar.
         labels = labels if labels is not None else tuple(label(v) for v in vals)
         vals = np.broadcast_to(vals.reshape(-1, *([1] * len(want))), (len(vals), *want)).copy()
     if vals.shape[1:] != want:
+        empty = " (scalars fill a non-empty array field only: build the config with the field at the length " \
+                "you sweep)" if want and not int(np.prod(want)) else ""
         raise ValueError(f"grid axis '{a.name}' has values of shape {vals.shape[1:]} but config field '{a.name}' "
-                         f"has shape {want}")
+                         f"has shape {want}{empty}")
     if vals.dtype.kind == "U":
         raise ValueError(f"grid axis '{a.name}' holds strings, but config field '{a.name}' is a traced (numeric) "
                          "leaf" + ("" if encode is None else " whose names the field did not accept"))
@@ -221,3 +280,283 @@ def label(value: Any) -> str:
     if a.dtype.kind == "f":
         return repr(float(a))
     return str(a.item())
+
+
+# ------------------------------------------------------------------------------ declaring fields
+# A declared field's check is a callable ``check(name, value)`` that raises a ``ValueError`` naming
+# ``name``, and whose ``str`` says what is allowed (for the docs); traced values pass (:mod:`ecjax._checks`).
+Check = Callable[[str, Any], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class within:
+    """Every entry in the interval ``[lo, hi]`` (ends open if asked); an empty vector passes."""
+
+    lo: float
+    hi: float
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def __call__(self, name: str, value: Any) -> None:
+        if np.size(value):
+            _checks.check_range(name, value, self.lo, self.hi, lo_open=self.lo_open, hi_open=self.hi_open)
+
+    def __str__(self) -> str:
+        return "in " + _checks._interval(self.lo, self.hi, self.lo_open, self.hi_open)
+
+
+@dataclasses.dataclass(frozen=True)
+class one_of:
+    """One of the given choices (a static string setting)."""
+
+    options: tuple
+
+    def __call__(self, name: str, value: Any) -> None:
+        _checks.check_choice(name, value, self.options)
+
+    def __str__(self) -> str:
+        return "one of " + ", ".join(repr(o) for o in self.options)
+
+
+@dataclasses.dataclass(frozen=True)
+class at_least:
+    """An integer ``>= minimum`` (a static count)."""
+
+    minimum: int = 1
+
+    def __call__(self, name: str, value: Any) -> None:
+        _checks.check_positive_int(name, value, self.minimum)
+
+    def __str__(self) -> str:
+        return f"an integer >= {self.minimum}"
+
+
+def param(default: Any = dataclasses.MISSING, doc: str = "", *, static: bool = False, dtype: str | None = None,
+          check: Check | None = None, internal: bool = False, encode: Callable | None = None,
+          names: tuple | None = None, shape: str = "") -> Any:
+    """A config field declared once: its default, one-line ``doc``, whether it is ``static`` (a shape or
+    choice, ``pytree_node=False``) or a leaf of ``dtype`` (``"float32"``, ``"int32"``: the builder casts
+    it), its ``check``, and its ``shape`` for the docs (``"[A]"``; a leaf without one must be a scalar).
+
+    ``internal`` fields are set by the builder (the env object), not passed to it.  ``encode`` (and the
+    label ``names``) let a leaf take names, as the criterion does (:func:`ecjax.criterion.criterion_index`).
+    A list or tuple default of a leaf becomes a fresh array of ``dtype`` per config.
+    """
+    meta = {"doc": doc, "dtype": dtype, "check": check, "internal": internal, "shape": shape,
+            "declared": True, "shown": default}
+    if encode is not None:
+        meta.update(encode=encode, names=names)
+    kw: dict[str, Any] = {}
+    if isinstance(default, (list, tuple)) and not static:
+        kw["default_factory"] = lambda: jnp.asarray(default, dtype)
+    elif default is not dataclasses.MISSING:
+        kw["default"] = default
+    return struct.field(pytree_node=not static, metadata=meta, **kw)
+
+
+def declared(cls_or_config: Any) -> list[dataclasses.Field]:
+    """The fields declared with :func:`param`, in declaration order."""
+    return [f for f in dataclasses.fields(cls_or_config) if f.metadata.get("declared")]
+
+
+def check_declared(config: Any) -> None:
+    """Each declared field's own checks, in declaration order: a scalar leaf is ``[]``, its ``encode``
+    accepts it (the criterion), its ``check`` passes.  The config's cross-field checks come after."""
+    for f in declared(config):
+        value = getattr(config, f.name)
+        if f.metadata["internal"]:
+            continue
+        leaf = f.metadata.get("pytree_node", True)
+        if leaf and not f.metadata["shape"] and np.shape(value) != ():
+            raise ValueError(f"argument '{f.name}' must be a scalar; got shape {np.shape(value)}")
+        encode = f.metadata.get("encode")
+        if encode is not None and _checks.is_concrete(value):
+            encode(np.asarray(value).item())
+        if f.metadata["check"] is not None:
+            f.metadata["check"](f.name, value)
+
+
+def kind(f: dataclasses.Field) -> str:
+    """A field's type for the docs: ``float32 leaf``, ``[A] float32 leaf`` or ``int (static)``."""
+    if f.metadata.get("pytree_node", True):
+        what = f.metadata.get("dtype") or (f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "?"))
+        return " ".join(x for x in (f.metadata.get("shape", ""), str(what), "leaf") if x)
+    t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "?")
+    return f"{t} (static)"
+
+
+def _doc_line(f: dataclasses.Field) -> str:
+    m = f.metadata
+    extra = [x for x in (str(m["check"]) if m.get("check") is not None else "",
+                         f"names: {', '.join(m['names'])}" if m.get("names") else "") if x]
+    return m["doc"] + (f" ({'; '.join(extra)})" if extra else "")
+
+
+def _attributes(cls: type, title: str = "Attributes", internal: bool = True) -> str:
+    """The ``Attributes`` section of a config's docstring, from its declarations (Google style); a
+    builder's lists its keywords only (``internal=False``: not the fields the builder sets)."""
+    lines = ["", f"{title}:"]
+    for f in declared(cls):
+        if f.metadata["internal"] and not internal:
+            continue
+        shown = f.metadata["shown"]
+        default = "required" if shown is dataclasses.MISSING else f"default {shown!r}"
+        lines.append(f"    {f.name} ({kind(f)}, {default}): {_doc_line(f)}")
+    return "\n".join(lines) + "\n"
+
+
+def config(cls: type) -> type:
+    """``flax.struct.dataclass`` plus: an ``Attributes`` docstring section made from the :func:`param`
+    declarations, and a ``replace`` that coerces each value to its field (:func:`coerce`), so that
+    ``cfg.replace(alpha=0.5)`` on an α(s) map gives the constant map, as a grid axis does."""
+    cls = struct.dataclass(cls)
+    if declared(cls):
+        cls.__doc__ = inspect.cleandoc(cls.__doc__ or "") + "\n" + _attributes(cls)
+
+    def replace(self, **updates: Any):
+        """A copy with the given fields replaced, each value coerced to its field (:func:`coerce`)."""
+        return dataclasses.replace(self, **{k: coerce(self, k, v) for k, v in updates.items()})
+
+    cls.replace = replace
+    return cls
+
+
+def build(cls: type, **values: Any) -> Any:
+    """A checked ``cls`` from keyword values: names encoded, numbers checked, every declared leaf cast to
+    its dtype (given or default, as the builders always did), lists on tuple fields made tuples, then
+    ``check()``.  Values are cast, never broadcast: the config holds what was given."""
+    fs = {f.name: f for f in declared(cls)}
+    for name, v in list(values.items()):
+        f = fs.get(name)
+        if f is None:
+            continue
+        if f.metadata.get("encode") is not None and _checks.is_concrete(v):
+            values[name] = f.metadata["encode"](np.asarray(v).item() if np.ndim(v) == 0 else v)
+        elif f.metadata.get("dtype") and f.metadata.get("pytree_node", True):
+            _checks.check_numbers(**{name: v})
+        elif isinstance(v, list) and (f.type == "tuple" or isinstance(f.metadata["shown"], tuple)):
+            values[name] = tuple(v)
+    cfg = cls(**values)
+    cast = {n: jnp.asarray(getattr(cfg, n), f.metadata["dtype"]) for n, f in fs.items()
+            if f.metadata.get("dtype") and f.metadata.get("pytree_node", True)}
+    cfg = dataclasses.replace(cfg, **cast)
+    cfg.check()
+    return cfg
+
+
+def builder(cls: type, **arg_docs: str) -> Callable[[Callable], Callable]:
+    """Decorates a config builder ``fn(*own_args, **fields)``: its signature becomes its own arguments
+    (documented by ``arg_docs``) plus every non-internal declared field of ``cls`` as a keyword with
+    the declared default; an unknown keyword is refused in one line that lists the valid ones, before
+    any work; ``fn`` gets only the keywords actually given (so it can tell a default from a choice)."""
+
+    def wrap(fn: Callable) -> Callable:
+        own = [p for p in inspect.signature(fn).parameters.values() if p.kind != p.VAR_KEYWORD]
+        taken = {p.name for p in own}
+        keywords = [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY,
+                                      default=None if f.metadata["shown"] is dataclasses.MISSING else f.metadata["shown"],
+                                      annotation=kind(f))
+                    for f in declared(cls) if not f.metadata["internal"] and f.name not in taken]
+        sig = inspect.Signature(own + keywords, return_annotation=cls.__name__)
+        valid = [p.name for p in sig.parameters.values()]
+
+        @functools.wraps(fn)
+        def wrapper(*args: Any, **kw: Any):
+            unknown = [k for k in kw if k not in valid]
+            if unknown:
+                raise ValueError(f"{fn.__name__}: unknown argument(s) {unknown}; valid: {', '.join(valid)}")
+            try:
+                sig.bind(*args, **kw)
+            except TypeError as e:
+                raise ValueError(f"{fn.__name__}: {e}; valid: {', '.join(valid)}") from None
+            return fn(*args, **kw)
+
+        wrapper.__signature__ = sig
+        lines = [f"    {p.name}: {doc}" for p, doc in ((p, arg_docs.get(p.name, "")) for p in own) if doc]
+        wrapper.__doc__ = inspect.cleandoc(fn.__doc__ or "") + "\n\nArgs:\n" + "\n".join(lines) + (
+            f"\n    **fields: every field of :class:`{cls.__name__}` below (its Attributes: type, default, "
+            "what it is), as a keyword.\n") + _attributes(cls, "Fields", internal=False)
+        wrapper.arg_docs = dict(arg_docs)
+        wrapper.config_class = cls
+        return wrapper
+
+    return wrap
+
+
+# ------------------------------------------------------------------------------ describing fields
+@dataclasses.dataclass(frozen=True)
+class Argument:
+    """One argument a config builder takes, for ``ecjax list``: its name, type, default and doc."""
+
+    name: str
+    type: str
+    default: str
+    doc: str
+
+
+# An entry of a handwritten Attributes section, ``  name: doc`` or ``  name (type): doc`` (2-3 spaces in;
+# deeper lines continue the entry above).
+_ATTR_LINE = re.compile(r"^ {2,3}(\w+)(?:\s*\([^)]*\))?:\s*(.*)$")
+
+
+def docstring_attributes(cls: type) -> dict[str, str]:
+    """``{field: first line of its doc}`` read from a handwritten ``Attributes`` section (for configs
+    whose fields are not declared with :func:`param`, e.g. ``QLearningConfig``)."""
+    doc = inspect.getdoc(cls) or ""
+    out: dict[str, str] = {}
+    inside = False
+    for line in doc.splitlines():
+        if line.startswith("Attributes"):
+            inside = True
+        elif inside and not line.strip() and out:
+            break  # the section ends at its first blank line
+        elif inside and (m := _ATTR_LINE.match(line)):
+            name = m.group(1)
+            out[name] = m.group(2).strip()
+        elif inside and out and line.startswith("    "):
+            out[name] += " " + line.strip()  # a continuation line of the entry above
+    return out
+
+
+def arguments(fn: Callable, cls: type, drop: tuple[str, ...] = (), extra: tuple[Argument, ...] = ()) -> list[Argument]:
+    """What a builder takes, one :class:`Argument` each: ``extra`` first (arguments a caller adds, such as
+    the CLI's T-Cliff ``layout``), then the builder's signature, then (for a ``**kw`` builder) the config
+    class's other fields; docs from the declarations, the builder's ``arg_docs``, or ``cls``'s docstring."""
+    fs = {f.name: f for f in dataclasses.fields(cls)}
+    parsed = docstring_attributes(cls)
+    arg_docs = getattr(fn, "arg_docs", {})
+    out, seen = list(extra), {a.name for a in extra} | set(drop)
+
+    def add(name: str, default: Any, annotation: str = "", own: bool = False) -> None:
+        if name in seen:
+            return
+        seen.add(name)
+        f = None if own else fs.get(name)
+        if f is not None and f.metadata.get("internal"):
+            return
+        doc = _doc_line(f) if f is not None and f.metadata.get("declared") else \
+            arg_docs.get(name) or parsed.get(name, "")
+        typ = kind(f) if f is not None else (annotation or "")
+        shown = "required" if default is dataclasses.MISSING else repr(default)
+        out.append(Argument(name, typ, shown, doc))
+
+    params = inspect.signature(fn).parameters.values()
+    for p in params:
+        if p.kind == p.VAR_KEYWORD:
+            continue
+        ann = p.annotation if isinstance(p.annotation, str) else ""
+        # the builder's own arguments (the env) are documented by it, even where a field shares the name
+        own = p.kind != p.KEYWORD_ONLY and (p.name in arg_docs or p.name not in fs or
+                                            bool(fs[p.name].metadata.get("internal")))
+        add(p.name, dataclasses.MISSING if p.default is p.empty else p.default, ann, own=own)
+    if any(p.kind == p.VAR_KEYWORD for p in params):
+        for f in dataclasses.fields(cls):
+            default = f.default if f.default is not dataclasses.MISSING else (
+                _shown_factory(f) if f.default_factory is not dataclasses.MISSING else dataclasses.MISSING)
+            add(f.name, default)
+    return out
+
+
+def _shown_factory(f: dataclasses.Field) -> Any:
+    v = np.asarray(f.default_factory())
+    return v.tolist()
