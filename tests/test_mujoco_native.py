@@ -93,6 +93,36 @@ def test_vmapped_rollout_is_bitwise_reproducible_and_batch_independent():
     np.testing.assert_array_equal(np.asarray(alone.reward), np.asarray(a.reward[4]))
 
 
+def test_engine_steps_from_several_threads_at_once():
+    """The engine's MjData pool: batches stepped from four threads at once (as sweep(devices=...)'s blocks call
+    back) give the bits each gives stepped alone."""
+    import threading
+
+    task = native.make("halfcheetah")
+    e, m = task.engine, task.model
+    rng = np.random.default_rng(0)
+    starts = [e.reset(m.qpos0 + rng.uniform(-0.1, 0.1, (5, m.nq)), rng.normal(0, 0.1, (5, m.nv)))[0] for _ in range(4)]
+    ctrls = rng.uniform(-1, 1, (4, 20, 5, m.nu))
+
+    def run(i, out):
+        s = starts[i]
+        for u in ctrls[i]:
+            s, _ = e.step(s, u)
+        out[i] = s
+
+    alone, together = {}, {}
+    for i in range(4):
+        run(i, alone)
+    threads = [threading.Thread(target=run, args=(i, together)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for i in range(4):
+        np.testing.assert_array_equal(alone[i], together[i])
+    assert not np.array_equal(alone[0], alone[1])
+
+
 @struct.dataclass
 class _RunConfig:
     """A sweepable config: a scale on random actions (a leaf), the task static."""
