@@ -12,7 +12,7 @@ bootstraps through).
 
 At full size (commit aa51cdb, 2-core CPU) the training return, played at ε = α = 0.2 over each agent's last
 block, was 0.49 ± 0.01 for DDQN, 0.85 ± 0.01 for Expected and 0.83 ± 0.02 for Surrogate α-DDQN (mean ± 90%
-t-interval over 4 seeds): the exploration-conscious learners keep away from the cliff while they explore.
+t-interval over 4 seeds): the exploration-conscious learners score higher while they explore.
 """
 
 from __future__ import annotations
