@@ -12,7 +12,8 @@ bootstraps through).
 
 At full size (commit aa51cdb, 2-core CPU) the training return, played at ε = α = 0.2 over each agent's last
 block, was 0.49 ± 0.01 for DDQN, 0.85 ± 0.01 for Expected and 0.83 ± 0.02 for Surrogate α-DDQN (mean ± 90%
-t-interval over 4 seeds): the exploration-conscious learners score higher while they explore.
+t-interval over 4 seeds): the exploration-conscious learners score higher while they explore. Tested at
+ε = 0.001: DDQN 0.99 ± 0.01, Expected 1.00 ± 0, Surrogate 0.25 ± 0.59 (its greedy policy failed in some seeds).
 """
 
 from __future__ import annotations
