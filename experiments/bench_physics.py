@@ -14,7 +14,8 @@
 
 The Brax backends run Brax's own models and rewards, native MuJoCo gymnasium v5's; MJX (Brax's ``mjx``
 pipeline) runs Brax's model on MuJoCo's dynamics.  Only ratios within one run count: the machine,
-its load average (before and after), versions and the git commit are written beside the figures,
+its load average (before and after), versions and the git commit are written beside the figures (each
+figure the fastest of ``--repeats`` calls: other load on a shared machine only ever slows a call down),
 to ``results/benchmarks/physics.json`` and ``physics.md``.
 
     python experiments/bench_physics.py                   # the default, about 10 minutes on 2 quiet cores
@@ -44,14 +45,30 @@ from ecjax.sweeps.store import provenance, save_json
 BRAX_BACKENDS = ("spring", "positional", "generalized", "mjx")
 
 
+REPEATS = 1  # calls per measurement, the fastest kept (--repeats); a call over REPEAT_UNDER_S is not repeated
+REPEAT_UNDER_S = 10.0
+
+
+def best_of(fn) -> float:
+    """The fastest of up to REPEATS timed calls of ``fn()``: on a shared machine the other load only ever adds."""
+    best = np.inf
+    for _ in range(REPEATS):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+        if best > REPEAT_UNDER_S:
+            break
+    return best
+
+
 def timed(fn, *args) -> tuple[float, float, object]:
-    """(run seconds, compile seconds, output) of one call, compiled ahead of time."""
+    """(run seconds, compile seconds, output) of a call, compiled ahead of time; the run the best of REPEATS."""
     t = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
     c = time.perf_counter() - t
-    t = time.perf_counter()
-    out = jax.block_until_ready(compiled(*args))
-    return time.perf_counter() - t, c, out
+    out = []
+    sec = best_of(lambda: out.append(jax.block_until_ready(compiled(*args))))
+    return sec, c, out[0]
 
 
 def env_rate(task, n: int, steps: int) -> dict[str, float]:
@@ -83,11 +100,12 @@ def host_rates(task: native.MujocoTask, n: int, steps: int, callback_s: float) -
     state, _ = e.reset(np.tile(m.qpos0, (n, 1)) + rng.uniform(-0.01, 0.01, (n, m.nq)),
                        rng.uniform(-0.01, 0.01, (n, m.nv)))
     ctrl = rng.uniform(-1, 1, (steps, n, m.nu)) * 0.5 * (task.ctrl_high - task.ctrl_low)
-    t = time.perf_counter()
-    s = state
-    for u in ctrl:
-        s, _ = e.step(s, u)
-    engine_s = time.perf_counter() - t
+    def engine():
+        s = state
+        for u in ctrl:
+            s, _ = e.step(s, u)
+
+    engine_s = best_of(engine)
     full = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
     d = mujoco.MjData(m)
     init = np.empty((n, mujoco.mj_stateSize(m, full)))
@@ -98,12 +116,13 @@ def host_rates(task: native.MujocoTask, n: int, steps: int, callback_s: float) -
     fs = task.spec.frame_skip
     with rollout.Rollout(nthread=0) as r:
         r.rollout(m, d, init, np.repeat(ctrl[0][:, None], fs, 1), nstep=fs, initial_warmstart=ws)  # warm up
-        t = time.perf_counter()
-        x = init
-        for u in ctrl:
-            out, _ = r.rollout(m, d, x, np.repeat(u[:, None], fs, 1), nstep=fs, initial_warmstart=ws)
-            x = out[:, -1]
-        rollout_s = time.perf_counter() - t
+        def bare():
+            x = init
+            for u in ctrl:
+                out, _ = r.rollout(m, d, x, np.repeat(u[:, None], fs, 1), nstep=fs, initial_warmstart=ws)
+                x = out[:, -1]
+
+        rollout_s = best_of(bare)
     return {"rollout_steps_per_s": n * steps / rollout_s, "engine_steps_per_s": n * steps / engine_s,
             "callback_over_rollout": callback_s / rollout_s, "callback_over_engine": callback_s / engine_s}
 
@@ -187,10 +206,13 @@ def main(argv=None):
     p.add_argument("--ddpg-steps", type=int, default=2_000)
     p.add_argument("--learn-tasks", nargs="*", default=["inverted_pendulum"], choices=native.NAMES)
     p.add_argument("--learn-steps", type=int, default=20_000)
+    p.add_argument("--repeats", type=int, default=3, help="timed calls per measurement, the fastest kept")
     p.add_argument("--out", default="results/benchmarks/physics", help="writes OUT.json and OUT.md")
     a = p.parse_args(argv)
     if any(n < 1 for n in a.agents) or a.steps < 1:
         p.error("argument --agents and --steps must be positive")
+    global REPEATS
+    REPEATS = max(1, a.repeats)
     res = {"args": vars(a), "machine": machine(), "load_before": os.getloadavg(), "env": {}, "overhead": {},
            "ddpg": {}, "learn": {}}
     t0 = time.time()
