@@ -20,7 +20,7 @@ to ``results/benchmarks/physics.json`` and ``physics.md``.
 
     python experiments/bench_physics.py                   # the default, about 10 minutes on 2 quiet cores
     # what results/benchmarks/physics.tasks.* holds: the other four tasks, and learning checks on two more
-    python experiments/bench_physics.py --tasks walker2d ant humanoid inverted_pendulum \\
+    python experiments/bench_physics.py --tasks walker2d ant humanoid inverted_pendulum --agents 10 100 \\
         --backends mujoco spring generalized --ddpg-tasks --learn-tasks halfcheetah hopper \\
         --out results/benchmarks/physics.tasks
 """
