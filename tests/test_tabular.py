@@ -97,7 +97,7 @@ def test_termination_stops_the_bootstrap_and_restarts():
     mdp = two_state_mdp()
     cfg = qlearning_config(mdp, alpha=0.0, criterion="expected", lr=1.0, num_steps=1, eval_every=1)
     st = init_state(cfg, jnp.asarray(1)).replace(q=jnp.asarray([[0.0, 0.0], [0.0, 1.0], [0.0, 0.0]]))
-    new, (finished, ret) = step(cfg, st, jnp.asarray([0.5, 0.5]))
+    new, (finished, ret, *_) = step(cfg, st, jnp.asarray([0.5, 0.5]))
     np.testing.assert_allclose(new.q[1, 1], 2.0)        # lr 1: y = r + 0
     assert bool(finished) and float(ret) == 2.0 and int(new.s) == 0 and int(new.episodes) == 1
 

@@ -7,6 +7,11 @@ steps).  The criterion is an integer leaf (:mod:`ecjax.criterion`), so one
 vmapped call can hold all three algorithms; it changes only which bootstrap
 the update of ``q`` uses and whether ``q_α`` is learned and acted on.
 
+The exploration map α(s) is either fixed (``alpha``) or learned (``alpha_rule="levelled"``, beyond
+the paper): after every evaluation block it is recomputed from the agent's own estimate
+L̂(s) = max_a q(s, a) − Σ_a π0(a|s) q(s, a) by the rule the exact oracle uses
+(:func:`ecjax.dp.state_alpha.level_map`), at a fixed budget of exploration.
+
 Episodes end at terminal states (the bootstrap stops) or at the optional step
 cap ``max_episode_steps`` (a truncation: the bootstrap goes on), and restart
 from ``mdp.p0``.  Rewards are the MDP's ``r(s, a_env)`` and next states are
@@ -27,6 +32,7 @@ from ecjax.sweeps import metrics, progress
 from ecjax import criterion as crit
 from ecjax.dp import alpha as al
 from ecjax.dp import operators as bm
+from ecjax.dp import state_alpha as sa
 from ecjax.dp.mdp import FiniteMDP, check_mdp, check_mdp_values, check_policy
 
 
@@ -99,6 +105,20 @@ class QLearningConfig:
       max_successors: B, the largest support of any ``P(·|s, a)`` the sampler allows (static;
         :func:`qlearning_config` sets it from ``mdp``; a swept ``mdp.P`` must fit it).
       max_starts: the largest support of ``mdp.p0`` the sampler allows (static, likewise).
+      alpha_rule: how α(s) moves (static): ``"fixed"``, ``alpha`` throughout; ``"levelled"``, learned
+        (:func:`update_alpha`): after each block of ``eval_every`` steps,
+        α ← (1-ρ) α + ρ clip(c / L̂(s), floor, α_max) with c such that Σ_s d̂(s) clip(...) = budget,
+        d̂ the visit frequencies of the states (past blocks forgotten at the rate ρ), ρ = ``alpha_smoothing``;
+        ``alpha`` is then the map of the first block.  Every α_t(s) >= floor (an average of maps that
+        are), so each visit to s executes each action a with probability >= floor · π0(a|s).
+      alpha_budget: the levelled rule's budget, the mean of α(s) over the visited states, in [floor, α_max].
+      alpha_floor: the levelled rule's floor m, in [0, budget].
+      alpha_max: the levelled rule's ceiling, in [budget, 1].
+      alpha_smoothing: ρ in (0, 1]: the weight of the newest map and of the newest block's visits.
+      alpha_prior_visits: n0 >= 0: L̂(s) is first pulled towards max_s L̂ with the weight of n0 visits,
+        (n(s) L̂(s) + n0 max L̂) / (n(s) + n0), n(s) the forgetful visit count: a seldom-visited state is
+        treated as costly until its visits show otherwise (0: L̂ as it is, and an unvisited state, L̂ = 0,
+        gets α_max).
       learner_dtype: the dtype the learner samples and learns in (static): ``""`` the MDP's own, or
         ``"float32"`` for a float32 learner on a float64 MDP, whose exact solution and evaluations stay
         in float64 (the learner sees the MDP rounded to float32, as a float32 MDP would be).
@@ -120,14 +140,23 @@ class QLearningConfig:
     max_successors: int = struct.field(pytree_node=False, default=1)
     max_starts: int = struct.field(pytree_node=False, default=1)
     learner_dtype: str = struct.field(pytree_node=False, default="")
+    alpha_rule: str = struct.field(pytree_node=False, default="fixed")
+    alpha_budget: jax.Array = 0.3
+    alpha_floor: jax.Array = 0.01
+    alpha_max: jax.Array = 1.0
+    alpha_smoothing: jax.Array = 0.5
+    alpha_prior_visits: jax.Array = 0.0
 
     def unused(self) -> dict[str, str]:
         """Leaves that the static settings leave unused (a sweep refuses axes over them)."""
-        return {} if self.decaying_lr else {"lr_power": "decaying_lr is False (a constant step size)"}
+        out = {} if self.decaying_lr else {"lr_power": "decaying_lr is False (a constant step size)"}
+        if self.alpha_rule == "fixed":
+            out.update({k: "alpha_rule is 'fixed' (α(s) is the config's alpha throughout)" for k in RULE_LEAVES})
+        return out
 
     def check(self) -> None:
         """Refuses bad values before any work (see :mod:`ecjax._checks`)."""
-        _checks.check_scalars(self, ("criterion", "lr", "lr_power", "q_init"))
+        _checks.check_scalars(self, ("criterion", "lr", "lr_power", "q_init", *RULE_LEAVES))
         check_mdp_values(self.mdp)
         S = self.mdp.num_states
         if np.shape(self.alpha) != (S,):
@@ -154,6 +183,15 @@ class QLearningConfig:
         _checks.check_positive_int("max_successors", self.max_successors)
         _checks.check_positive_int("max_starts", self.max_starts)
         _checks.check_choice("learner_dtype", self.learner_dtype, ("", "float32", "float64"))
+        _checks.check_choice("alpha_rule", self.alpha_rule, ALPHA_RULES)
+        for name in RULE_LEAVES[:3]:
+            _checks.check_range(name, getattr(self, name), 0.0, 1.0)
+        if _checks.is_concrete(self.alpha_floor, self.alpha_budget, self.alpha_max) and not (
+                np.all(self.alpha_floor <= self.alpha_budget) and np.all(self.alpha_budget <= self.alpha_max)):
+            raise ValueError("arguments 'alpha_floor' <= 'alpha_budget' <= 'alpha_max' must hold (the levelled rule "
+                             f"spends the budget between them); got {self.alpha_floor}, {self.alpha_budget}, {self.alpha_max}")
+        _checks.check_range("alpha_smoothing", self.alpha_smoothing, 0.0, 1.0, lo_open=True)
+        _checks.check_range("alpha_prior_visits", self.alpha_prior_visits, 0.0, np.inf)
         if self.learner_dtype == "float64" and not jax.config.jax_enable_x64:
             raise ValueError("argument 'learner_dtype' is 'float64', but JAX runs without 64-bit floats; call "
                              "jax.config.update('jax_enable_x64', True) first, or leave learner_dtype=''")
@@ -170,10 +208,14 @@ class QLearningConfig:
                                      "the sampler)")
 
 
+ALPHA_RULES = ("fixed", "levelled")
+RULE_LEAVES = ("alpha_budget", "alpha_floor", "alpha_max", "alpha_smoothing", "alpha_prior_visits")
+
+
 def qlearning_config(mdp: FiniteMDP, alpha=0.3, pi0=None, criterion="standard", **kw) -> QLearningConfig:
     """Builds a checked :class:`QLearningConfig`; ``alpha`` a scalar or an ``[S]`` map, ``pi0`` default uniform."""
     check_mdp(mdp)
-    _checks.check_numbers(pi0=pi0, **{k: v for k, v in kw.items() if k in ("lr", "lr_power", "q_init", "betas")})
+    _checks.check_numbers(pi0=pi0, **{k: v for k, v in kw.items() if k in ("lr", "lr_power", "q_init", "betas", *RULE_LEAVES)})
     S, A = mdp.num_states, mdp.num_actions
     dtype = mdp.r.dtype
     pi0 = jnp.full((S, A), 1.0 / A, dtype) if pi0 is None else jnp.asarray(pi0, dtype)
@@ -191,19 +233,22 @@ def qlearning_config(mdp: FiniteMDP, alpha=0.3, pi0=None, criterion="standard", 
         mdp=mdp, pi0=pi0, alpha=jnp.broadcast_to(jnp.asarray(a, dtype), (S,)),
         criterion=jnp.asarray(crit.criterion_index(criterion), jnp.int32), **kw,
     )
-    cfg = cfg.replace(**{k: jnp.asarray(getattr(cfg, k), dtype) for k in ("lr", "lr_power", "q_init", "betas")})
+    cfg = cfg.replace(**{k: jnp.asarray(getattr(cfg, k), dtype) for k in ("lr", "lr_power", "q_init", "betas", *RULE_LEAVES)})
     cfg.check()
     return cfg
 
 
 @struct.dataclass
 class AgentState:
-    """``q, q_alpha [S, A]``; visit counts ``n_sa [S, A]``, ``n_s [S]``; the episode in progress."""
+    """``q, q_alpha [S, A]``; visit counts ``n_sa [S, A]``, ``n_s [S]``; the exploration map ``alpha [S]``
+    and the levelled rule's forgetful visit counts ``visits [S]``; the episode in progress."""
 
     q: jax.Array
     q_alpha: jax.Array
     n_sa: jax.Array
     n_s: jax.Array
+    alpha: jax.Array
+    visits: jax.Array
     s: jax.Array
     t_episode: jax.Array
     ep_return: jax.Array
@@ -237,9 +282,9 @@ def step(cfg: QLearningConfig, state: AgentState, u: jax.Array, tables: Sampling
         (each second draw reuses its uniform's rescaled remainder, see :func:`_sample_and_rest`).
       tables: ``sampling_tables(cfg)``, if already computed (``train`` computes them once).
     Returns:
-      ``(state, (finished, return))``.
+      ``(state, (finished, return, s_t, α(s_t)))``.
     """
-    mdp, alpha, pi0 = cfg.mdp, cfg.alpha, cfg.pi0
+    mdp, alpha, pi0 = cfg.mdp, state.alpha, cfg.pi0
     tab = sampling_tables(cfg) if tables is None else tables
     s, q, q_alpha = state.s, state.q, state.q_alpha
     is_sur = cfg.criterion == crit.SURROGATE
@@ -292,6 +337,8 @@ def step(cfg: QLearningConfig, state: AgentState, u: jax.Array, tables: Sampling
         q_alpha=q_alpha_new,
         n_sa=state.n_sa.at[s, a_env].add(1.0) if cfg.decaying_lr else state.n_sa,
         n_s=state.n_s.at[s].add(1.0) if cfg.decaying_lr else state.n_s,
+        alpha=state.alpha,
+        visits=state.visits,  # counted once per block by train, from the steps' outputs
         s=jnp.where(finished, s_restart, s_next),
         t_episode=jnp.where(finished, 0, t_ep),
         ep_return=jnp.where(finished, 0.0, ep_return),
@@ -299,7 +346,31 @@ def step(cfg: QLearningConfig, state: AgentState, u: jax.Array, tables: Sampling
         episodes=state.episodes + finished.astype(state.episodes.dtype),
         returns=state.returns,  # written once per block by train, from the steps' outputs
     )
-    return new, (finished, ep_return)
+    return new, (finished, ep_return, s, alpha[s])
+
+
+def estimated_gap(q: jax.Array, pi0: jax.Array) -> jax.Array:
+    """``[S]`` L̂(s) = max_a q(s, a) − Σ_a π0(a|s) q(s, a) >= 0: what an exploratory step costs by q's reckoning."""
+    return jnp.maximum(jnp.max(q, -1) - crit.policy_average(pi0, q), 0.0)
+
+
+def update_alpha(cfg: QLearningConfig, state: AgentState, block_states: jax.Array) -> AgentState:
+    """The levelled rule after a block: visit counts, then the map from L̂ (see ``alpha_rule``).
+
+    Args:
+      block_states: ``[K]`` the states the block's steps were taken in.
+    """
+    S = cfg.mdp.num_states
+    rho = cfg.alpha_smoothing
+    visits = (1.0 - rho) * state.visits + jnp.zeros(S, state.visits.dtype).at[block_states].add(1.0)
+    d = visits / jnp.sum(visits)
+    L = estimated_gap(state.q, cfg.pi0)
+    # A state seldom visited has an L̂ that says little: it is pulled towards the largest L̂ seen (a costly
+    # state until shown otherwise), so that ignorance does not read as "free to explore".
+    n0 = cfg.alpha_prior_visits
+    L = (visits * L + n0 * jnp.max(L)) / jnp.maximum(visits + n0, jnp.finfo(L.dtype).tiny)
+    new = sa.level_map(L, d, cfg.alpha_budget, cfg.alpha_floor, cfg.alpha_max)
+    return state.replace(alpha=(1.0 - rho) * state.alpha + rho * new, visits=visits)
 
 
 @struct.dataclass
@@ -334,18 +405,21 @@ def learned_policy(cfg: QLearningConfig, state: AgentState) -> jax.Array:
 
 
 def evaluate(cfg: QLearningConfig, exact: Exact, state: AgentState) -> dict[str, jax.Array]:
-    """Exact values at the start distribution of π̂, π^α(π̂, π0) and π^β(π̂, π0); errors of q and q_α."""
+    """Exact values at the start distribution of π̂, π^α(π̂, π0) (α the agent's map now) and π^β(π̂, π0);
+    errors of q and q_α (NaN under the levelled rule: their fixed points move with the map)."""
     pi_hat = learned_policy(cfg, state).astype(cfg.mdp.r.dtype)
+    fixed = cfg.alpha_rule == "fixed"
+    alpha = cfg.alpha if fixed else state.alpha.astype(cfg.mdp.r.dtype)
     p0, live = cfg.mdp.p0, ~cfg.mdp.terminal
     value = lambda pi: ordered_dot(p0, bm.policy_evaluation(cfg.mdp, pi))
     q_fix = jnp.where(cfg.criterion == crit.STANDARD, exact.q_star, exact.q_mix)
     sup = lambda d: jnp.max(jnp.where(live[:, None], jnp.abs(d), 0.0))
     return {
         "v_greedy": value(pi_hat),
-        "v_mix": value(al.mixture(pi_hat, cfg.pi0, cfg.alpha)),
+        "v_mix": value(al.mixture(pi_hat, cfg.pi0, alpha)),
         "v_beta": jax.vmap(lambda b: value(al.mixture(pi_hat, cfg.pi0, b)))(cfg.betas),
-        "q_err": sup(state.q - q_fix),
-        "q_alpha_err": jnp.where(cfg.criterion == crit.SURROGATE, sup(state.q_alpha - exact.q_alpha), jnp.nan),
+        "q_err": sup(state.q - q_fix) if fixed else jnp.full((), jnp.nan, alpha.dtype),
+        "q_alpha_err": jnp.where((cfg.criterion == crit.SURROGATE) & fixed, sup(state.q_alpha - exact.q_alpha), jnp.nan),
     }
 
 
@@ -357,7 +431,8 @@ def init_state(cfg: QLearningConfig, s0: jax.Array) -> AgentState:
     q0 = jnp.where(cfg.mdp.terminal[:, None], 0.0, q0)
     zero = jnp.zeros((), dtype)
     return AgentState(
-        q=q0, q_alpha=q0, n_sa=jnp.zeros((S, A), dtype), n_s=jnp.zeros(S, dtype), s=s0,
+        q=q0, q_alpha=q0, n_sa=jnp.zeros((S, A), dtype), n_s=jnp.zeros(S, dtype),
+        alpha=jnp.asarray(cfg.alpha, dtype), visits=jnp.zeros(S, dtype), s=s0,
         t_episode=jnp.zeros((), jnp.int32), ep_return=zero, ep_discount=jnp.ones((), dtype),
         episodes=jnp.zeros((), jnp.int32), returns=jnp.full(cfg.max_episodes, jnp.nan, dtype),
     )
@@ -369,7 +444,9 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
     Returns:
       ``v_greedy, v_mix [T/K + 1]``, ``v_beta [T/K + 1, B]``, ``q_err, q_alpha_err [T/K + 1]``
       (exact, at ``mdp.p0``), ``train_return [T/K + 1]`` (mean discounted return of the
-      episodes finished in each block; NaN if none), ``steps [T/K + 1]`` (the env steps of each
+      episodes finished in each block; NaN if none), ``explore_rate [T/K + 1]`` (each block's mean
+      of α(s_t) over its steps: how often π0 is due to act; NaN at 0), ``alpha_final [S]`` (the map
+      at the end: ``alpha`` itself under the fixed rule), ``steps [T/K + 1]`` (the env steps of each
       point: 0, K, 2K, ...), ``episode_returns [max_episodes]``, ``episodes`` (count), the final
       ``q`` and ``q_alpha``, and the exact ``v_star_start``.
     """
@@ -391,22 +468,26 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
 
     def block(state, b):
         episodes_before = state.episodes
-        state, (finished, ret) = jax.lax.scan(chunk, state, b * (K // C) + jnp.arange(K // C))
+        state, (finished, ret, visited, alpha_s) = jax.lax.scan(chunk, state, b * (K // C) + jnp.arange(K // C))
         finished, ret = finished.reshape(-1), ret.reshape(-1)
+        if cfg.alpha_rule == "levelled":
+            state = update_alpha(cfg, state, visited.reshape(-1))
         # The block's finished episodes, in order, go to the next free slots (those past max_episodes are dropped).
         slot = episodes_before + jnp.cumsum(finished) - 1
         slot = jnp.where(finished & (slot < cfg.max_episodes), slot, cfg.max_episodes)
         state = state.replace(returns=state.returns.at[slot].set(ret, mode="drop"))
         n_fin = jnp.sum(finished)
         mean_ret = jnp.where(n_fin > 0, ordered_sum(jnp.where(finished, ret, 0.0)) / jnp.maximum(n_fin, 1), jnp.nan)
-        return state, (evaluate(ecfg, exact, state), mean_ret)
+        return state, (evaluate(ecfg, exact, state), mean_ret, ordered_sum(alpha_s.reshape(-1)) / K)
 
-    state, (curves, train_ret) = jax.lax.scan(block, state, jnp.arange(n_blocks))
+    state, (curves, train_ret, rate) = jax.lax.scan(block, state, jnp.arange(n_blocks))
     first = evaluate(ecfg, exact, init_state(cfg, state.s))
     curves = jax.tree.map(lambda f, c: jnp.concatenate([f[None], c]), first, curves)
     return {
         **curves,
         "train_return": jnp.concatenate([jnp.full((1,), jnp.nan, train_ret.dtype), train_ret]),
+        "explore_rate": jnp.concatenate([jnp.full((1,), jnp.nan, rate.dtype), rate]),
+        "alpha_final": state.alpha,
         "episode_returns": state.returns,
         "episodes": state.episodes,
         "q": state.q,
@@ -416,4 +497,5 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
     }
 
 
-metrics.declare(train, steps="steps", curves=("v_greedy", "v_mix", "v_beta", "q_err", "q_alpha_err", "train_return"))
+metrics.declare(train, steps="steps", curves=("v_greedy", "v_mix", "v_beta", "q_err", "q_alpha_err", "train_return",
+                                                       "explore_rate"))
