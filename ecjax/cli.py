@@ -1,7 +1,7 @@
 """The ``ecjax`` command: run a sweep from the shell, summarise it, plot it, and re-run one of its rows.
 
     ecjax list                              # the experiments and their config keys (type, default, doc)
-    ecjax sweep cliff-qlearning --grid alpha=0:0.5:11 --grid criterion=standard,expected,surrogate --seeds 100 --name my_sweep
+    ecjax sweep cliff-qlearning --grid alpha=0:0.5:11 --grid criterion=standard,expected,surrogate --seeds 100 --name s
     ecjax sweep ddpg --config study.toml --devices all --budget 8GiB
     ecjax show results/my_sweep             # mean and 90% CI per grid point
     ecjax plot results/my_sweep             # curves per grid point -> results/my_sweep/plot.png

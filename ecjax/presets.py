@@ -9,8 +9,8 @@ CPU, so examples and tests can use the real learners without waiting: it is a sm
 study (its curves are short and noisy).  ``overrides`` are the family's builder arguments
 (:func:`ecjax.tabular.qlearning.qlearning_config`, :func:`ecjax.deep.ddqn.ddqn_config`,
 :func:`ecjax.deep.ddpg.ddpg_config`); they replace the preset's values.  ``tiny("ddpg",
-env="inverted_pendulum", eval_steps=200)`` is a Brax task at the same small size (about a minute here,
-almost all of it compiling Brax's physics; a Brax episode needs more than the bandit's 2 test steps).
+env="inverted_pendulum")`` is a Brax task at a small size too (2,000 env steps, episodes of up to 100 steps;
+about a minute here, almost all of it compiling Brax's physics).
 
 =========  ================================================  ==========================================
 family     task                                              size
@@ -40,8 +40,10 @@ _TINY: dict[str, dict[str, Any]] = {
     "ddpg": dict(env="quadratic_bandit", sigma=0.2, num_steps=3_000, num_envs=4, eval_every=1_000,
                  learning_starts=200, buffer_size=3_000, batch_size=32, eval_envs=2, eval_steps=2),
 }
-# T-Cliff-Walking's own arguments for the tabular preset (the MDP, built by t_cliff_walking).
-_CLIFF_KEYS = ("gamma", "layout")
+# A Brax task in the ddpg preset (tiny("ddpg", env="inverted_pendulum")): episodes of up to 100 steps,
+# tested over 100 steps each, so a test episode ends inside an evaluation (the bandit's 2 steps would not).
+_TINY_BRAX = dict(num_steps=2_000, eval_every=1_000, learning_starts=200, buffer_size=2_000, max_episode_steps=100,
+                  eval_steps=100)
 
 
 def _check_family(family: Any) -> str:
@@ -51,12 +53,17 @@ def _check_family(family: Any) -> str:
 
 
 def settings(family: str, **overrides: Any) -> dict[str, Any]:
-    """The builder arguments ``tiny(family, **overrides)`` uses: the preset's, then ``overrides``."""
-    return {**_TINY[_check_family(family)], **overrides}
+    """The builder arguments ``tiny(family, **overrides)`` uses: the preset's (for a Brax task in the ddpg
+    preset, its Brax sizes), then ``overrides``."""
+    from ecjax.envs.control import BRAX
+
+    brax = _TINY_BRAX if family == "ddpg" and overrides.get("env") in BRAX else {}
+    return {**_TINY[_check_family(family)], **brax, **overrides}
 
 
 def tiny(family: str, **overrides: Any):
-    """A checked config of ``family`` (one of :data:`FAMILIES`) at the preset's small size.
+    """A checked config of ``family`` (one of :data:`FAMILIES`) at the preset's small size; pass it to
+    ``train(family)(config, key)``.
 
     ``overrides`` are the family's builder arguments (for ``"qlearning"`` also ``gamma`` and
     ``layout`` of T-Cliff-Walking); unknown ones are refused by the builder, naming the valid ones.

@@ -27,11 +27,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # label -> (import statement, config-building expression); `cfg` is the built config.
 CASES = {
-    "qlearning T-Cliff-Walking": ("from ecjax.tabular import qlearning as m; from ecjax.envs.cliff import t_cliff_walking",
-                                  "m.qlearning_config(t_cliff_walking()[0])"),
+    "qlearning T-Cliff-Walking": ("from ecjax.tabular import qlearning as m; "
+                                  "from ecjax.envs.cliff import t_cliff_walking", "m.qlearning_config(t_cliff_walking()[0])"),
     "ddqn CartPole-v1": ("from ecjax.deep import ddqn as m", "m.ddqn_config('CartPole-v1')"),
     "ddqn Breakout-MinAtar": ("from ecjax.deep import ddqn as m", "m.ddqn_config('Breakout-MinAtar')"),
     "ddqn T-Cliff-Walking": ("from ecjax.deep import ddqn as m", "m.ddqn_config('T-Cliff-Walking')"),
+    # what a first DDQN build waits for: gymnax's package import (its bsuite and pong modules import
+    # matplotlib.pyplot and seaborn), which ecjax.envs.gym defers to the first gymnax env made
+    "gymnax's own import": ("import importlib", "importlib.import_module('gymnax')"),
     "ddpg quadratic_bandit": ("from ecjax.deep import ddpg as m", "m.ddpg_config('quadratic_bandit')"),
     "ddpg inverted_pendulum (Brax generalized)": ("from ecjax.deep import ddpg as m",
                                                   "m.ddpg_config('inverted_pendulum')"),
@@ -108,11 +111,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:45s} import {r['import_s']:6.2f}s  build {r['build_s']:6.2f}s  rebuild {r['rebuild_s']:6.3f}s"
               + (f"  task {r['task_s']:6.2f}s" if "task_s" in r else ""), flush=True)
     stored = json.loads(out.read_text()) if out.is_file() else {}
-    stored.setdefault("labels", {})[args.label] = {
+    before = stored.setdefault("labels", {}).get(args.label, {})
+    stored["labels"][args.label] = {  # cases of an earlier run under this label are kept (a --cases rerun)
         "commit": args.commit or git_commit(tree), "tree": str(tree), "repeats": args.repeats,
         "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+        "load_average": os.getloadavg(),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
-        "cases": results,
+        "cases": {**before.get("cases", {}), **results},
     }
     stored["what"] = ("seconds per fresh process: import_s = importing the learner module (after JAX's own "
                       "start), build_s = the first config built, rebuild_s = the same again, task_s = making a "

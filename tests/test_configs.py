@@ -126,6 +126,20 @@ def test_replace_broadcasts_a_scalar_on_a_map_and_encodes_names():
     q2.check()
 
 
+def test_the_tabular_config_with_the_coercing_replace_takes_a_scalar_alpha_on_its_map(monkeypatch):
+    # QLearningConfig is a plain struct.dataclass (its module is not this issue's); @fields.config gives it this
+    # replace, and the coercion must fit its map-valued α and its criterion
+    from ecjax.envs.cliff import t_cliff_walking
+    from ecjax.tabular.qlearning import QLearningConfig, qlearning_config
+
+    mdp, layout = t_cliff_walking()
+    cfg = qlearning_config(mdp, alpha=layout.prior_alpha())
+    monkeypatch.setattr(QLearningConfig, "replace", fields.coercing_replace)
+    c = cfg.replace(alpha=0.5, criterion="expected")
+    c.check()
+    assert np.all(np.asarray(c.alpha) == 0.5) and c.alpha.dtype == cfg.alpha.dtype and int(c.criterion) == 1
+
+
 def test_replace_refuses_what_a_cast_would_silently_change():
     cfg = ddqn.ddqn_config("CartPole-v1", **CARTPOLE)
     with pytest.raises(ValueError, match="argument 'target_period' is an integer leaf"):
@@ -250,3 +264,11 @@ def test_a_tiny_preset_trains_end_to_end(family):
         assert out["test_return"][-1] > 40 and not out["diverged"]
     else:
         assert np.isfinite(out["v_greedy"]).all() and out["v_greedy"].shape == (11,)
+
+
+@pytest.mark.slow
+def test_the_tiny_ddpg_preset_on_a_brax_task_finishes_its_test_episodes():
+    cfg = presets.tiny("ddpg", env="inverted_pendulum")
+    assert cfg.max_episode_steps == 100 and cfg.eval_steps == 100 and cfg.num_steps == 2_000
+    out = jax.jit(presets.train("ddpg"))(cfg, jax.random.key(0))
+    assert np.isfinite(out["test_return"]).all() and not out["diverged"]  # every evaluation ended an episode

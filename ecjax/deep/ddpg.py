@@ -97,8 +97,8 @@ class DDPGConfig:
                          check=fields.at_least(1))
     updates_per_train: int = P(1, "gradient steps in the burst after each unit's acting steps (the reference: "
                                "train_every=100, updates_per_train=50)", static=True, check=fields.at_least(1))
-    l2_convention: str = P("sum", "the critic's weight decay: 'sum', critic_l2·Σw² (ecjax), or 'tf', critic_l2·Σw²/2 "
-                           "(the reference's TensorFlow l2_regularizer)", static=True,
+    l2_convention: str = P("sum", "the critic's weight decay: 'sum', critic_l2·Σw² (ecjax), or 'tf', "
+                           "critic_l2·Σw²/2 (the reference's TensorFlow l2_regularizer)", static=True,
                            check=fields.one_of(tuple(L2_SCALE)))
     update_order: str = P("critic_first", "'critic_first' (the actor's gradient through the critic just updated) "
                           "or 'simultaneous' (both gradients from the critic before the update, the reference's)",

@@ -85,8 +85,10 @@ class DDQNConfig:
     buffer_size: int = P(10_000, "replay capacity (transitions)", static=True, check=fields.at_least(1))
     batch_size: int = P(32, "transitions per gradient step", static=True, check=fields.at_least(1))
     learning_starts: int = P(1_000, "env steps before the first update", static=True, check=fields.at_least(0))
-    train_every: int = P(4, "acting steps per update (each steps all num_envs envs)", static=True, check=fields.at_least(1))
-    eval_every: int = P(10_000, "env steps between evaluations (divides num_steps)", static=True, check=fields.at_least(1))
+    train_every: int = P(4, "acting steps per update (each steps all num_envs envs)", static=True,
+                         check=fields.at_least(1))
+    eval_every: int = P(10_000, "env steps between evaluations (divides num_steps)", static=True,
+                        check=fields.at_least(1))
     eval_envs: int = P(8, "envs per test ε at each evaluation", static=True, check=fields.at_least(1))
     eval_steps: int = P(1_000, "steps each evaluation env runs; its finished episodes are averaged", static=True,
                         check=fields.at_least(1))

@@ -412,13 +412,14 @@ def config(cls: type) -> type:
     cls = struct.dataclass(cls)
     if declared(cls):
         cls.__doc__ = inspect.cleandoc(cls.__doc__ or "") + "\n" + _attributes(cls)
-
-    def replace(self, **updates: Any):
-        """A copy with the given fields replaced, each value coerced to its field (:func:`coerce`)."""
-        return dataclasses.replace(self, **{k: coerce(self, k, v) for k, v in updates.items()})
-
-    cls.replace = replace
+    cls.replace = coercing_replace  # after struct.dataclass, which sets its own replace
     return cls
+
+
+def coercing_replace(self: Any, **updates: Any) -> Any:
+    """A copy with the given fields replaced, each value coerced to its field (:func:`coerce`): the
+    ``replace`` of every :func:`config` class."""
+    return dataclasses.replace(self, **{k: coerce(self, k, v) for k, v in updates.items()})
 
 
 def build(cls: type, **values: Any) -> Any:
@@ -453,9 +454,8 @@ def builder(cls: type, **arg_docs: str) -> Callable[[Callable], Callable]:
     def wrap(fn: Callable) -> Callable:
         own = [p for p in inspect.signature(fn).parameters.values() if p.kind != p.VAR_KEYWORD]
         taken = {p.name for p in own}
-        keywords = [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY,
-                                      default=None if f.metadata["shown"] is dataclasses.MISSING else f.metadata["shown"],
-                                      annotation=kind(f))
+        shown = lambda f: None if f.metadata["shown"] is dataclasses.MISSING else f.metadata["shown"]
+        keywords = [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=shown(f), annotation=kind(f))
                     for f in declared(cls) if not f.metadata["internal"] and f.name not in taken]
         sig = inspect.Signature(own + keywords, return_annotation=cls.__name__)
         valid = [p.name for p in sig.parameters.values()]
