@@ -176,7 +176,7 @@ def markdown(summary: dict, extra: dict, seeds: int) -> str:
 def figure(res, seeds: int):
     fig = figures.curves_figure(res, ["v_mix"], panels=["criterion", "q_init"], hue="alpha", level=0.95,
                                 xlabel="training steps", ylabel="exact v of π^α(π̂, π0) at the start",
-                                title=f"T-Cliff: α(s) learned from L̂ ({seeds} runs per line, mean and 95% t-interval)",
+                                title=f"T-Cliff-Walking: α(s) learned from L̂ against fixed maps ({seeds} runs per line)",
                                 width=4.4, height=3.2)
     figures.legend(fig)
     return fig
