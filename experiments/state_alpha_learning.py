@@ -117,7 +117,7 @@ def run_sweep(a, mdp, layout):
                 name=a.name, batch_size=a.batch_size, resume=a.resume)
     wall = time.perf_counter() - t0
     extra = {"references": references(mdp, layout, pi0, maps), "maps": {m: maps[m].tolist() for m in METHODS},
-             "agent_steps_per_s": len(res) * a.steps / wall, "agents": len(res), "wall_s": wall,
+             "agent_steps_per_s": len(res) * a.steps / wall, "sweep_agents": len(res), "sweep_wall_s": wall,
              "settings": {"budget": a.budget, "floor": a.floor, "smoothing": a.smoothing, "alpha_max": 1.0,
                           "prior_visits": 0.0, "lr": a.lr, "steps": a.steps, "eval_every": a.eval_every,
                           "learner_dtype": "float32", "gamma": float(mdp.gamma), "layout": layout.name}}

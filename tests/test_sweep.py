@@ -241,3 +241,14 @@ def test_a_big_map_axis_stored_by_shape_loads_back_without_invented_values(tmp_p
         np.testing.assert_array_equal(back["alpha_map.value"], [0.1, 0.1, 0.5, 0.5])
     else:  # no number is made up for a map that was not stored
         assert "alpha_map.value" not in back.columns and "alpha_map.value" not in front.columns
+
+
+def test_extra_metadata_may_not_take_the_keys_load_reads_back(tmp_path):
+    # An 'agents' key in extra was written, and load then refused the folder as damaged.
+    res = sweep(toy_run, ToyConfig(), grid(alpha=[0.1]), seeds=1)
+    for key in ("agents", "grid", "git"):
+        with pytest.raises(ValueError, match=rf"argument 'extra': keys \['{key}'\] are ecjax's own metadata"):
+            save(res, "x", root=tmp_path, extra={key: 1})
+    assert not (tmp_path / "x").exists()  # refused before anything was written
+    save(res, "x", root=tmp_path, extra={"sweep_agents": 1})
+    assert load(tmp_path / "x").metadata["sweep_agents"] == 1

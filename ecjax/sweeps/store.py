@@ -596,8 +596,12 @@ def save(
         "config": describe(config),
         **({"agents": {"rows": len(result), "parts": agents_of.layout(result.agents)}} if result.agents else {}),
         **provenance(),
-        **(dict(extra) if extra else {}),
     }
+    clash = sorted(set(extra or {}) & (set(meta) | RESERVED))
+    if clash:
+        raise ValueError(f"argument 'extra': keys {clash} are ecjax's own metadata ({sorted(set(meta) | RESERVED)}), "
+                         "which load reads back; give them other names")
+    meta.update(extra or {})
     body = json.dumps(meta, indent=2, default=str).encode()
 
     def fill(folder: Path) -> None:
@@ -700,6 +704,8 @@ def from_table(table: pd.DataFrame, meta: Mapping[str, Any], where: str = "the t
     return result
 
 
+#: Metadata keys :func:`save` writes (some only sometimes) and :func:`load` reads: ``extra`` may not use them.
+RESERVED = frozenset({"name", "rows", "grid", "seeds", "metrics", "step_axes", "curves", "timing", "config", "agents"})
 KEY_HASH = "key_hash"  # the table column holding each row's grid-point hash (the one folded into its key)
 
 
