@@ -34,7 +34,7 @@ import functools
 import inspect
 import itertools
 import re
-from typing import Any, Callable
+from typing import Any, Callable, TypeVar, dataclass_transform
 
 import jax.numpy as jnp
 import numpy as np
@@ -405,7 +405,14 @@ def _attributes(cls: type, title: str = "Attributes", internal: bool = True) -> 
     return "\n".join(lines) + "\n"
 
 
-def config(cls: type) -> type:
+T = TypeVar("T")
+F = TypeVar("F", bound=Callable)
+
+
+# dataclass_transform: type checkers and IDEs read a config's constructor (every field, its default) from
+# the class body, as they do for flax.struct.dataclass
+@dataclass_transform(field_specifiers=(param, struct.field))
+def config(cls: type[T]) -> type[T]:
     """``flax.struct.dataclass`` plus: an ``Attributes`` docstring section made from the :func:`param`
     declarations, and a ``replace`` that coerces each value to its field (:func:`coerce`), so that
     ``cfg.replace(alpha=0.5)`` on an α(s) map gives the constant map, as a grid axis does."""
@@ -445,13 +452,13 @@ def build(cls: type, **values: Any) -> Any:
     return cfg
 
 
-def builder(cls: type, **arg_docs: str) -> Callable[[Callable], Callable]:
+def builder(cls: type, **arg_docs: str) -> Callable[[F], F]:
     """Decorates a config builder ``fn(*own_args, **fields)``: its signature becomes its own arguments
     (documented by ``arg_docs``) plus every non-internal declared field of ``cls`` as a keyword with
     the declared default; an unknown keyword is refused in one line that lists the valid ones, before
     any work; ``fn`` gets only the keywords actually given (so it can tell a default from a choice)."""
 
-    def wrap(fn: Callable) -> Callable:
+    def wrap(fn: F) -> F:
         own = [p for p in inspect.signature(fn).parameters.values() if p.kind != p.VAR_KEYWORD]
         taken = {p.name for p in own}
         shown = lambda f: None if f.metadata["shown"] is dataclasses.MISSING else f.metadata["shown"]
@@ -478,7 +485,7 @@ def builder(cls: type, **arg_docs: str) -> Callable[[Callable], Callable]:
             "what it is), as a keyword.\n") + _attributes(cls, "Fields", internal=False)
         wrapper.arg_docs = dict(arg_docs)
         wrapper.config_class = cls
-        return wrapper
+        return wrapper  # type: ignore[return-value]  # fn itself, with its fuller signature
 
     return wrap
 
