@@ -47,7 +47,7 @@ def _legend_outside(fig):
 
 
 @pytest.mark.parametrize("fam, curves, panels", [
-    ("tabular", ["v_greedy", "v_mix", "v_beta", "q_err", "q_alpha_err", "train_return"], ["α = 0.3", "α = prior"]),
+    ("tabular", ["v_greedy", "v_mix", "v_beta", "q_err", "q_alpha_err", "train_return", "explore_rate"], ["α = 0.3", "α = prior"]),
     ("ddqn", ["train_return", "test_return", "test_episodes", "td_loss", "q_mean", "episodes_terminated",
               "episodes_truncated", "stored_differs", "first_bad_step"], [""]),
     ("ddpg", ["train_return", "test_return", "test_episodes", "critic_loss", "actor_loss", "q_mean",
@@ -274,3 +274,12 @@ def test_report_is_one_self_contained_page_with_the_summary_and_the_figures(fold
     # the page drew something: the table's and figure's ink, not a blank page
     dark = (img[..., :3].mean(-1) < 0.5).mean()
     assert 0.005 < dark < 0.5
+
+
+def test_select_names_a_criterion_by_alias_and_refuses_one_the_sweep_lacks(folders):
+    res = load(folders / "tabular")
+    assert len(res.select(criterion="qlearning")) == len(res.select(criterion="standard")) == len(res) // 3
+    with pytest.raises(ValueError, match="must be one of"):
+        res.select(criterion="bogus")
+    with pytest.raises(ValueError, match="alpha='0.5' matches no row"):
+        res.select(alpha="0.5")  # a label the axis does not have

@@ -252,3 +252,15 @@ def test_extra_metadata_may_not_take_the_keys_load_reads_back(tmp_path):
     assert not (tmp_path / "x").exists()  # refused before anything was written
     save(res, "x", root=tmp_path, extra={"sweep_agents": 1})
     assert load(tmp_path / "x").metadata["sweep_agents"] == 1
+
+
+def test_select_takes_criterion_aliases_and_refuses_a_value_it_does_not_hold():
+    # select(criterion="ddqn") and select(criterion="bogus") both returned zero rows without a word.
+    res = sweep(toy_run, ToyConfig(), grid(alpha=[0.1, 0.2]), seeds=2)
+    with pytest.raises(ValueError, match=r"alpha=0\.7 matches no row; its values are \[0\.1, 0\.2\]"):
+        res.select(alpha=0.7)
+    with pytest.raises(ValueError, match=r"seed=5 matches no row"):
+        res.select(seed=5)
+    with pytest.raises(ValueError, match="axis 'alpha' holds numbers"):
+        res.select(alpha="0.1")
+    assert len(res.select(alpha=0.2, seed=1)) == 1

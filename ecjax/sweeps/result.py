@@ -8,6 +8,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from ecjax import criterion as crit
 from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps.grid import Grid
 
@@ -123,10 +124,17 @@ class SweepResult:
                 col = self.value_column(n)  # a labelled axis given by its number (criterion=1, alpha=0.3)
             if col is None:
                 raise ValueError(f"select(): unknown axis '{n}'; axes are {list(self.grid.names)} and 'seed'")
+            if isinstance(want, str) and n == "criterion" and set(col.tolist()) <= set(crit.NAMES):
+                want = crit.NAMES[crit.criterion_index(want)]  # an alias ("ddqn") names its criterion
             if col.dtype.kind in "fc":
-                mask &= _float_match(n, col.astype(float), float(want))
+                if isinstance(want, str):
+                    raise ValueError(f"select(): axis '{n}' holds numbers; got the string {want!r}")
+                match = _float_match(n, col.astype(float), float(want))
             else:
-                mask &= col == want
+                match = col == want
+            if len(col) and not match.any():  # a value the result does not hold selects nothing: refused
+                raise ValueError(f"select(): {n}={want!r} matches no row; its values are {_values_of(col)}")
+            mask &= match
         return dataclasses.replace(
             self,
             axes={k: v[mask] for k, v in self.axes.items()},
@@ -280,6 +288,11 @@ def _positive(text: str, name: str) -> int:
     if k < 1:
         raise ValueError(f"argument '{name}': 'last:K' needs a positive integer K; got {text!r}")
     return k
+
+
+def _values_of(col: np.ndarray, most: int = 8) -> str:
+    vals = list(dict.fromkeys(col.tolist()))
+    return str(vals[:most])[:-1] + (", ...]" if len(vals) > most else "]")
 
 
 def _float_match(name: str, col: np.ndarray, want: float) -> np.ndarray:
