@@ -181,17 +181,19 @@ def markdown(res: dict) -> str:
             lines.append(f"| {task} | {n} | {res['env'][task]['mujoco'][n]['steps_per_s']:,.0f} | "
                          f"{o['rollout_steps_per_s']:,.0f} | {o['engine_steps_per_s']:,.0f} | "
                          f"{o['callback_over_rollout']:.2f} |")
-    lines += ["", f"## σ-DDPG end to end ({res['args']['ddpg_agents']} agents × {res['args']['ddpg_steps']} "
-              "env steps, agent-env-steps/s)", "", "| task | backend | steps/s | compile s |", "|---|---|---|---|"]
-    for task, by in res["ddpg"].items():
-        for b, r in by.items():
-            lines.append(f"| {task} | {b} | {r['steps_per_s']:,.0f} | {r['compile_s']:.0f} |")
+    if res["ddpg"]:
+        lines += ["", f"## σ-DDPG end to end ({res['args']['ddpg_agents']} agents × {res['args']['ddpg_steps']} "
+                  "env steps, agent-env-steps/s)", "", "| task | backend | steps/s | compile s |", "|---|---|---|---|"]
+        for task, by in res["ddpg"].items():
+            for b, r in by.items():
+                lines.append(f"| {task} | {b} | {r['steps_per_s']:,.0f} | {r['compile_s']:.0f} |")
     if res["learn"]:
-        lines += ["", "## Learning check: one σ-DDPG agent on native MuJoCo (noise-free test return)", "",
-                  "| task | " + " | ".join(f"{s:,} steps" for s in next(iter(res["learn"].values()))["steps"]) + " |",
-                  "|---" * 5 + "|"]
+        steps = next(iter(res["learn"].values()))["steps"]
+        lines += ["", "## Learning check: one σ-DDPG agent on native MuJoCo (noise-free test return; train return)",
+                  "", "| task | " + " | ".join(f"{s:,} steps" for s in steps) + " |", "|---" * (len(steps) + 1) + "|"]
         for task, r in res["learn"].items():
-            lines.append(f"| {task} | " + " | ".join(f"{x:.0f}" for x in r["test_return"]) + " |")
+            lines.append(f"| {task} | " + " | ".join(f"{x:.0f}; {y:.0f}" for x, y in zip(r["test_return"],
+                                                                                      r["train_return"])) + " |")
     return "\n".join(lines) + "\n"
 
 
