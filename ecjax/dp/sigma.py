@@ -231,7 +231,7 @@ def sigma_surrogate(
     Returns:
       ``FiniteMDP`` with ``r[S, A] = r_σ`` and ``P[S, A, S'] = P_σ``.
     """
-    _check_grid(cmdp, actions)
+    check_grid(cmdp, actions)
     check_sigma("sigma", sigma, cmdp.action_dim)
     actions = jnp.asarray(actions, cmdp.low.dtype)
     S = cmdp.num_states
@@ -290,7 +290,8 @@ def sigma_optimal(cmdp: ContinuousActionMDP, actions: jax.Array, sigma: jax.Arra
     return SigmaSolution(v=sol.v, q=sol.q, mu=actions[idx], mu_index=idx)
 
 
-def _check_grid(cmdp: ContinuousActionMDP, actions) -> None:
+def check_grid(cmdp: ContinuousActionMDP, actions) -> None:
+    """``actions [A, action_dim]``, A >= 1, a grid in the MDP's action box (refused with one line otherwise)."""
     shp = np.shape(actions)
     if len(shp) != 2 or shp[1] != cmdp.action_dim or shp[0] < 1:
         raise ValueError(f"argument 'actions' must be a grid of shape (A, {cmdp.action_dim}) with A >= 1; got {shp}")

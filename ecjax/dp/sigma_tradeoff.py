@@ -116,7 +116,7 @@ class SigmaTradeoffConfig:
     num_nodes: int = struct.field(pytree_node=False, default=48)
 
     def check(self) -> None:
-        sg._check_grid(self.cmdp, self.actions)
+        sg.check_grid(self.cmdp, self.actions)
         if np.shape(self.sigma) != ():
             raise ValueError(f"argument 'sigma' of the tradeoff study must be a scalar; got shape {np.shape(self.sigma)}")
         sg.check_sigma("sigma", self.sigma, self.cmdp.action_dim)

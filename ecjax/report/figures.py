@@ -219,7 +219,8 @@ def interval(curves: np.ndarray, level: float = 0.9) -> tuple[np.ndarray, np.nda
     return np.asarray(m, float), np.asarray(h, float)
 
 
-def _check_level(level: float) -> float:
+def check_level(level: float) -> float:
+    """A confidence level strictly between 0 and 1, as a float; else one line naming ``level``."""
     if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0.0 < float(level) < 1.0:
         raise ValueError(f"argument 'level' must lie strictly between 0 and 1 (e.g. 0.9); got {level!r}")
     return float(level)
@@ -363,7 +364,7 @@ def draw_curves(ax, result, row: Row | str, *, hue: str | None = "auto", level: 
     ``result.select(alpha=0.3)``); rows of several grid points are never averaged.  ``labels`` maps a hue
     value's text (``"expected"``) to the legend's (``"Expected α-DDQN"``); ``suffix`` is appended to it.
     """
-    level = _check_level(level)
+    level = check_level(level)
     if isinstance(row, str):
         rows, _ = plot_rows(result, [row])
         if len(rows) != 1:
@@ -483,7 +484,7 @@ def curves_figure(result, metrics: Sequence[str] | None = None, panels: str | Se
     are ``fig.axes[:rows * cols]`` in row-major order; ``fig.ecjax`` records the layout (rows, panel
     titles, hue, level, seed counts, what was skipped).
     """
-    level = _check_level(level)
+    level = check_level(level)
     hue = default_hue(result) if hue == "auto" else hue
     if hue is not None and hue not in result.grid.names:
         raise ValueError(f"argument 'hue': unknown axis '{hue}'; axes are {list(result.grid.names)}")
@@ -629,7 +630,8 @@ def load_dir(path: str | os.PathLike):
     return result
 
 
-def _out_path(out: str | None, folder: str, default: str, what: str = "--out") -> Path:
+def out_path(out: str | None, folder: str, default: str, what: str = "--out") -> Path:
+    """Where a command writes: ``out``, or ``folder/default``; refuses a parent folder that does not exist."""
     path = Path(out) if out else Path(folder) / default
     if not path.parent.is_dir():
         raise ValueError(f"argument {what}: folder {path.parent} does not exist")
@@ -655,7 +657,7 @@ def add_parser(sub) -> None:
 
 def cmd_plot(args) -> int:
     result = load_dir(args.results)
-    out = _out_path(args.out, args.results, "plot.png")
+    out = out_path(args.out, args.results, "plot.png")
     panels = None if args.panels is None else ([] if args.panels == ["none"] else args.panels)
     hue = None if args.hue == "none" else args.hue
     try:

@@ -146,7 +146,7 @@ def report(result_or_dir, *, level: float = 0.9, title: str | None = None) -> st
         result = figures.load_dir(folder)
     else:
         result = result_or_dir
-    level = figures._check_level(level)
+    level = figures.check_level(level)
     meta = dict(result.metadata)
     name = title or result.name or (folder.name if folder else "sweep")
     parts = [f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_e(name)} · ecjax report</title>"
@@ -224,7 +224,7 @@ def add_parser(sub) -> None:
 
 def cmd_report(args) -> int:
     figures.load_dir(args.results)  # RESULTS_DIR checked before anything else
-    out = figures._out_path(args.out, args.results, "report.html")
+    out = figures.out_path(args.out, args.results, "report.html")
     try:
         page = report(args.results, level=args.level)
     except ValueError as e:

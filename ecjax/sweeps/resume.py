@@ -28,7 +28,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ecjax.sweeps.store import _atomic_write, describe, package_versions
+from ecjax.sweeps.store import describe, package_versions, save_bytes
 
 
 def fingerprint(run, config, grid_description, seeds, settings: dict[str, Any]) -> dict[str, Any]:
@@ -110,7 +110,7 @@ class ChunkStore:
         if not self.writer:
             return
         body = {"sha": self.sha, "widths": self.widths, "fingerprint": self.fp}
-        _atomic_write(self.manifest, lambda f: f.write(json.dumps(body, indent=1, default=str).encode()))
+        save_bytes(json.dumps(body, indent=1, default=str).encode(), self.manifest)
 
     def width(self, group: int) -> int | None:
         return self.widths.get(str(group))
@@ -182,12 +182,9 @@ class ChunkStore:
                 "width": int(width), "arrays": _layout(arrays), "sha256": _digest(arrays)}
         record = np.frombuffer(json.dumps(head).encode(), dtype=np.uint8)
 
-        def write(f):
-            buf = io.BytesIO()
-            np.savez(buf, **arrays, **{_HEADER: record})
-            f.write(buf.getvalue())
-
-        _atomic_write(self._file(group, start, width), write)
+        buf = io.BytesIO()
+        np.savez(buf, **arrays, **{_HEADER: record})
+        save_bytes(buf.getvalue(), self._file(group, start, width))
 
     def done(self) -> int:
         return len(list(self.chunks.glob("*.npz")))
