@@ -226,6 +226,16 @@ def test_a_brax_config_builds_in_under_a_second_and_makes_its_task_when_first_us
     assert cfg.env._key() not in ddpg.NamedTask._made  # nothing loaded: Brax makes the task when train is traced
 
 
+def test_a_brax_task_first_made_inside_a_trace_holds_concrete_arrays():
+    # A sweep traces train more than once (its memory estimate, then the program); a task made inside the
+    # first trace with that trace's tracers in its system broke the second ("compiled for 625 inputs").
+    task = ddpg.NamedTask("hopper", backend="positional")
+    assert task._key() not in ddpg.NamedTask._made
+    jax.jit(lambda x: x + task.observation_size)(1.0)
+    leaves = jax.tree_util.tree_leaves(task.make().sys)
+    assert leaves and not any(isinstance(x, jax.core.Tracer) for x in leaves)
+
+
 def test_a_brax_task_handle_is_the_task_it_names():
     a = ddpg.NamedTask("inverted_pendulum")
     b = ddpg.NamedTask("inverted_pendulum", backend="generalized")  # the default backend, named

@@ -166,7 +166,10 @@ class NamedTask:
         """The task itself (made once per process and key)."""
         key = self._key()
         if key not in NamedTask._made:
-            NamedTask._made[key] = control.make(self.name, backend=self.backend, **self.kwargs)
+            # Usually first asked for inside the trace of `train`: evaluated eagerly, so that the task's arrays
+            # (Brax's system) are concrete, as when made outside, not tracers of that trace leaking into the cache.
+            with jax.ensure_compile_time_eval():
+                NamedTask._made[key] = control.make(self.name, backend=self.backend, **self.kwargs)
         return NamedTask._made[key]
 
     def __getattr__(self, attr: str) -> Any:
