@@ -19,6 +19,9 @@ figure the fastest of ``--repeats`` calls: other load on a shared machine only e
 to ``results/benchmarks/physics.json`` and ``physics.md``.
 
     python experiments/bench_physics.py                   # the default, about 10 minutes on 2 quiet cores
+    # what results/benchmarks/physics.learn.* holds: three HalfCheetah agents' learning check
+    python experiments/bench_physics.py --tasks --ddpg-tasks --learn-tasks halfcheetah --learn-seeds 3 \\
+        --out results/benchmarks/physics.learn
     # what results/benchmarks/physics.tasks.* holds: the other four tasks, and learning checks on two more
     python experiments/bench_physics.py --tasks walker2d ant humanoid inverted_pendulum --agents 10 100 \\
         --backends mujoco spring generalized --ddpg-tasks --learn-tasks halfcheetah hopper \\
@@ -137,13 +140,17 @@ def ddpg_rate(env: str, backend: str, agents: int, steps: int) -> dict[str, floa
             "finite": bool(np.all(np.isfinite(np.asarray(out["critic_loss"]))))}
 
 
-def learn_check(env: str, steps: int) -> dict:
-    """One σ-DDPG agent (ecjax's defaults, σ = 0.2) on native MuJoCo: the noise-free test return every steps/4."""
+def learn_check(env: str, steps: int, seeds: int = 1) -> dict:
+    """σ-DDPG agents (ecjax's defaults, σ = 0.2; ``seeds`` of them, vmapped) on native MuJoCo: the noise-free test
+    return every steps/4, per seed and its mean (``test_return``, ``train_return``: means over seeds)."""
     every = steps // 4
     cfg = ddpg.ddpg_config(env, backend="mujoco", num_steps=steps, eval_every=every, eval_envs=5)
-    sec, comp, out = timed(lambda k: ddpg.train(cfg, k), jax.random.key(0))
-    return {"steps": np.asarray(out["steps"]).tolist(), "test_return": np.asarray(out["test_return"]).tolist(),
-            "train_return": np.asarray(out["train_return"]).tolist(), "run_s": sec, "compile_s": comp}
+    keys = jax.random.split(jax.random.key(0), seeds)
+    sec, comp, out = timed(lambda k: jax.vmap(lambda kk: ddpg.train(cfg, kk))(k), keys)
+    test, train = np.asarray(out["test_return"]), np.asarray(out["train_return"])
+    return {"steps": np.asarray(out["steps"])[0].tolist(), "seeds": seeds, "test_return": test.mean(0).tolist(),
+            "train_return": np.nanmean(train, 0).tolist(), "test_return_seeds": test.tolist(),
+            "train_return_seeds": train.tolist(), "run_s": sec, "compile_s": comp}
 
 
 def machine() -> dict:
@@ -163,9 +170,10 @@ def markdown(res: dict) -> str:
              f"{res['load_before']}, after {res['load_after']}  ",
              f"Commit: {res['provenance']['git']['commit']} (dirty: {res['provenance']['git']['dirty']}); "
              f"mujoco {res['provenance']['versions'].get('mujoco')}, jax {res['provenance']['versions'].get('jax')}, "
-             f"brax {res['provenance']['versions'].get('brax')}", "",
-             "## Env-steps/s (one env per agent, vmapped, random actions; compile excluded)", ""]
+             f"brax {res['provenance']['versions'].get('brax')}"]
     agents = res["args"]["agents"]
+    if res["env"]:
+        lines += ["", "## Env-steps/s (one env per agent, vmapped, random actions; compile excluded)", ""]
     for task, by in res["env"].items():
         lines += [f"### {task}", "", "| backend | " + " | ".join(f"{n} agents" for n in agents) + " |",
                   "|---" * (len(agents) + 1) + "|"]
@@ -173,9 +181,10 @@ def markdown(res: dict) -> str:
             lines.append(f"| {b} | " + " | ".join(f"{row[str(n)]['steps_per_s']:,.0f}" if str(n) in row else "-"
                                                    for n in agents) + " |")
         lines.append("")
-    lines += ["## The callback against the same batch stepped outside JAX", "",
-              "| task | agents | callback in jit | mujoco.rollout | engine loop | callback / rollout time |",
-              "|---|---|---|---|---|---|"]
+    if any(res["overhead"].values()):
+        lines += ["## The callback against the same batch stepped outside JAX", "",
+                  "| task | agents | callback in jit | mujoco.rollout | engine loop | callback / rollout time |",
+                  "|---|---|---|---|---|---|"]
     for task, by in res["overhead"].items():
         for n, o in by.items():
             lines.append(f"| {task} | {n} | {res['env'][task]['mujoco'][n]['steps_per_s']:,.0f} | "
@@ -189,7 +198,9 @@ def markdown(res: dict) -> str:
                 lines.append(f"| {task} | {b} | {r['steps_per_s']:,.0f} | {r['compile_s']:.0f} |")
     if res["learn"]:
         steps = next(iter(res["learn"].values()))["steps"]
-        lines += ["", "## Learning check: one σ-DDPG agent on native MuJoCo (noise-free test return; train return)",
+        seeds = next(iter(res["learn"].values())).get("seeds", 1)
+        lines += ["", f"## Learning check: σ-DDPG on native MuJoCo, mean of {seeds} agent(s) (noise-free test return; "
+                  "train return)",
                   "", "| task | " + " | ".join(f"{s:,} steps" for s in steps) + " |", "|---" * (len(steps) + 1) + "|"]
         for task, r in res["learn"].items():
             lines.append(f"| {task} | " + " | ".join(f"{x:.0f}; {y:.0f}" for x, y in zip(r["test_return"],
@@ -199,7 +210,7 @@ def markdown(res: dict) -> str:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--tasks", nargs="+", default=["halfcheetah", "hopper"], choices=native.NAMES)
+    p.add_argument("--tasks", nargs="*", default=["halfcheetah", "hopper"], choices=native.NAMES)
     p.add_argument("--backends", nargs="+", default=["mujoco", *BRAX_BACKENDS], choices=["mujoco", *BRAX_BACKENDS])
     p.add_argument("--agents", nargs="+", type=int, default=[1, 10, 100, 300])
     p.add_argument("--steps", type=int, default=100, help="env steps per measurement (each agent)")
@@ -208,6 +219,7 @@ def main(argv=None):
     p.add_argument("--ddpg-steps", type=int, default=2_000)
     p.add_argument("--learn-tasks", nargs="*", default=["inverted_pendulum"], choices=native.NAMES)
     p.add_argument("--learn-steps", type=int, default=20_000)
+    p.add_argument("--learn-seeds", type=int, default=1, help="agents per learning check (their mean is shown)")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per measurement, the fastest kept")
     p.add_argument("--out", default="results/benchmarks/physics", help="writes OUT.json and OUT.md")
     a = p.parse_args(argv)
@@ -242,7 +254,7 @@ def main(argv=None):
             print(f"ddpg {task_name:>12} {b:>11}: {r['steps_per_s']:,.0f} agent-steps/s (compile {r['compile_s']:.0f} s)",
                   flush=True)
     for task_name in a.learn_tasks:
-        r = learn_check(task_name, a.learn_steps)
+        r = learn_check(task_name, a.learn_steps, max(1, a.learn_seeds))
         res["learn"][task_name] = r
         print(f"learn {task_name}: test return {np.round(r['test_return'], 1)} at {r['steps']}", flush=True)
     res["load_after"] = os.getloadavg()
