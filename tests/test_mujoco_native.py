@@ -253,6 +253,11 @@ def test_ddpg_takes_the_backend():
     task = cfg.env.make() if hasattr(cfg.env, "make") else cfg.env  # ddpg may hold a lazy handle to the task
     assert isinstance(task, native.MujocoTask) and (cfg.obs_size, cfg.action_size) == (11, 3)
     ddpg._check_task(task)  # the learner's own shape check (abstract: nothing runs)
+    # HalfCheetah's default backend is native MuJoCo (control.ENV_BACKENDS); the others' stay Brax's
+    cheetah = ddpg.ddpg_config("halfcheetah", num_steps=256, eval_every=128, learning_starts=64, buffer_size=256)
+    made = cheetah.env.make() if hasattr(cheetah.env, "make") else cheetah.env
+    assert isinstance(made, native.MujocoTask) and cheetah.obs_size == 17
+    assert all(control.default_backend(n) != "mujoco" for n in control.BRAX if n != "halfcheetah")
 
 
 @pytest.mark.slow

@@ -10,9 +10,9 @@ treated the limit as a terminal state).
 Backends: ``"mujoco"`` is native MuJoCo on gymnasium's v5 models and task definitions, through a
 host callback (:mod:`ecjax.envs.mujoco`, ``docs/mujoco.md``); the others are Brax's.  ``spring`` is
 the default here, the fastest Brax pipeline on a CPU (HalfCheetah with 64 envs: about 14,000 steps/s
-on ``spring``, 4,600 on ``positional``, 1,500 on ``mjx``), except where its physics fails the task
-(:data:`ENV_BACKENDS`: InvertedPendulum runs on ``generalized``); ``backend="mjx"`` gives MuJoCo's
-own dynamics on JAX, ``"mujoco"`` the same model natively.
+on ``spring``, 4,600 on ``positional``, 1,500 on ``mjx``), except where its physics fails the task or
+native MuJoCo is faster (:data:`ENV_BACKENDS`: InvertedPendulum runs on ``generalized``, HalfCheetah on
+``mujoco``); ``backend="mjx"`` gives MuJoCo's own dynamics on JAX, ``"mujoco"`` the same model natively.
 """
 
 from __future__ import annotations
@@ -31,7 +31,11 @@ DEFAULT_BACKEND = "spring"
 # Per-env defaults where spring's physics fails the task: on spring, DDPG's InvertedPendulum never
 # balanced (test return about 100 of 1,000 after 60,000 steps, every σ and criterion), on generalized it
 # reaches 1,000 within 20,000 steps (results/mujoco_ddpg/).  generalized runs it at about 40% of spring's speed.
-ENV_BACKENDS = {"inverted_pendulum": "generalized"}
+# And where native MuJoCo is the fastest physics and σ-DDPG learns on it: HalfCheetah, 30,000 env-steps/s at
+# 100 agents against spring's 7,500 (results/benchmarks/physics.quiet.*), σ-DDPG end to end twice spring's speed,
+# three agents' test return -222 -> 764 over 20,000 steps (physics.learn.*).  On the other tasks spring (or
+# generalized) is faster than native MuJoCo here (docs/mujoco.md).
+ENV_BACKENDS = {"inverted_pendulum": "generalized", "halfcheetah": "mujoco"}
 
 
 def default_backend(name: str) -> str:
