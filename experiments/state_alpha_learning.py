@@ -39,7 +39,7 @@ from ecjax.dp import state_alpha as sa  # noqa: E402
 from ecjax.envs.cliff import t_cliff_walking  # noqa: E402
 from ecjax.report import figures, stats  # noqa: E402
 from ecjax.sweeps import axis, grid, load, save, sweep, zipped  # noqa: E402
-from ecjax.sweeps.store import save_bytes, save_json  # noqa: E402
+from ecjax.sweeps.store import save_bytes, save_json, write_manifest  # noqa: E402
 from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
 from ecjax.tabular.qlearning import qlearning_config, train  # noqa: E402
 
@@ -201,6 +201,7 @@ def main(argv=None) -> Path:
     save_json(summary, out / "summary.json")
     text = markdown(summary, extra, seeds)
     save_bytes(text.encode(), out / "summary.md")
+    write_manifest(out)  # the summaries (and a rebuilt figure) are listed and verified with the rest
     print(text)
     return out
 

@@ -53,7 +53,8 @@ def differs(res, j: int) -> list[str]:
 
 def check_every_leaf(train, cfg, cases):
     covered = {n for changes in cases.values() for n in changes}
-    missing = set(leaf_paths(cfg)) - covered
+    unused = getattr(cfg, "unused", lambda: {})()  # leaves the static settings leave unused (a sweep refuses them)
+    missing = set(leaf_paths(cfg)) - covered - set(unused)
     assert not missing, f"leaves with no case (add one, or refuse them in the config): {sorted(missing)}"
     z, names = one_at_a_time(cfg, cases)
     res = sweep(train, cfg, grid(z), seeds=[0], common_random_numbers=names)
@@ -68,7 +69,8 @@ def set_leaves(cfg, changes):
     return cfg
 
 
-def test_every_tabular_leaf_changes_the_agent():
+@pytest.mark.parametrize("rule", ["fixed", "levelled"])
+def test_every_tabular_leaf_changes_the_agent(rule):
     from ecjax.tabular.qlearning import qlearning_config, train
 
     rng = np.random.default_rng(0)
@@ -79,7 +81,7 @@ def test_every_tabular_leaf_changes_the_agent():
     r[3] = 0.0
     mdp = finite_mdp(P, r, 0.9, p0=np.full(S, 0.25))
     cfg = qlearning_config(mdp, alpha=0.3, lr=0.5, lr_power=0.6, q_init=0.5, num_steps=400, eval_every=100,
-                           max_episodes=5, betas=[0.1], max_episode_steps=20)
+                           max_episodes=5, betas=[0.1], max_episode_steps=20, alpha_rule=rule)
     P2 = P.copy()
     P2[0] = rng.dirichlet(np.ones(S), A)
     pi0 = np.full((S, A), 0.5)
@@ -101,6 +103,10 @@ def test_every_tabular_leaf_changes_the_agent():
         "q_init": {"q_init": 3.0},
         "betas": {"betas": [0.7]},
     }
+    if rule == "levelled":  # the rule's own leaves, used only under it
+        cases.update({"alpha_budget": {"alpha_budget": 0.15}, "alpha_floor": {"alpha_floor": 0.2},
+                      "alpha_max": {"alpha_max": 0.5}, "alpha_smoothing": {"alpha_smoothing": 1.0},
+                      "alpha_prior_visits": {"alpha_prior_visits": 5.0}})
     res = check_every_leaf(train, cfg, cases)
     # Each swept row is the agent of the config with that value set, sampled as it is evaluated (before
     # the sampler's tables were derived inside train, mdp.* and pi0 rows sampled the base MDP and π0).
