@@ -126,15 +126,13 @@ def test_replace_broadcasts_a_scalar_on_a_map_and_encodes_names():
     q2.check()
 
 
-def test_the_tabular_config_with_the_coercing_replace_takes_a_scalar_alpha_on_its_map(monkeypatch):
-    # QLearningConfig is a plain struct.dataclass (its module is not this issue's); @fields.config gives it this
-    # replace, and the coercion must fit its map-valued α and its criterion
+def test_the_tabular_config_takes_a_scalar_alpha_on_its_map_and_a_criterion_by_name():
+    # cfg.replace(alpha=0.5) on a config built with an α(s) map failed with a shape error in check()
     from ecjax.envs.cliff import t_cliff_walking
-    from ecjax.tabular.qlearning import QLearningConfig, qlearning_config
+    from ecjax.tabular.qlearning import qlearning_config
 
     mdp, layout = t_cliff_walking()
     cfg = qlearning_config(mdp, alpha=layout.prior_alpha())
-    monkeypatch.setattr(QLearningConfig, "replace", fields.coercing_replace)
     c = cfg.replace(alpha=0.5, criterion="expected")
     c.check()
     assert np.all(np.asarray(c.alpha) == 0.5) and c.alpha.dtype == cfg.alpha.dtype and int(c.criterion) == 1

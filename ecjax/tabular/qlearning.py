@@ -28,7 +28,7 @@ from flax import struct
 
 from ecjax import _checks
 from ecjax._numerics import ordered_cumsum, ordered_dot, ordered_sum
-from ecjax.sweeps import metrics, progress
+from ecjax.sweeps import fields, metrics, progress
 from ecjax import criterion as crit
 from ecjax.dp import alpha as al
 from ecjax.dp import operators as bm
@@ -82,7 +82,7 @@ def support_sizes(mdp: FiniteMDP) -> tuple[int, int]:
     return int(max(1, (P > 0).sum(-1).max())), int(max(1, (p0 > 0).sum()))
 
 
-@struct.dataclass
+@fields.config  # a flax struct whose replace coerces (cfg.replace(alpha=0.5) is the constant map)
 class QLearningConfig:
     """One tabular agent.
 
