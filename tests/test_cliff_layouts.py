@@ -28,6 +28,7 @@ def test_candidates_are_distinct_fit_the_text_and_hold_the_named_layouts(cands):
     assert cliff.LAYOUTS[cliff.DEFAULT_LAYOUT] in cands
 
 
+@pytest.mark.slow  # a study's scoring; the layouts' own exact checks stay in the default suite
 def test_exact_scoring_of_the_named_layouts():
     names = sorted(cliff.LAYOUTS)
     rows = dict(zip(names, cliff_layouts.exact_facts([cliff.LAYOUTS[n] for n in names])))

@@ -198,6 +198,7 @@ def test_running_observation_statistics_match_numpy():
     assert np.abs(z).max() <= 5.0 and np.abs(z.mean(0)).max() < 1e-3
 
 
+@pytest.mark.slow  # Brax's compile; a physics task inside the learner stays in the default suite (tests/test_mujoco_native.py)
 def test_brax_task_steps_inside_the_learner():
     cfg = ddpg.ddpg_config("inverted_pendulum", backend="spring", num_steps=64, eval_every=64, learning_starts=32,
                            buffer_size=64, batch_size=16, eval_steps=8, eval_envs=1, max_episode_steps=20)

@@ -99,6 +99,7 @@ def test_terminal_states_are_absorbing_with_zero_value():
     assert float(mdp.r[2, 0]) == 0.0 and float(mdp.P[2, 0, 2]) == 1.0
 
 
+@pytest.mark.slow  # vmapped-equals-loop stays covered by test_vmap_over_gamma and test_alpha
 def test_vmap_over_a_batch_of_mdps_equals_one_at_a_time():
     keys = jax.random.split(jax.random.key(7), 16)
     batch = jax.vmap(lambda k: random_mdp(k, 6, 3, 0.9, dtype=jnp.float64))(keys)

@@ -46,7 +46,8 @@ def base(fam):
     return _BASE[fam]
 
 
-@pytest.mark.parametrize("fam", FAMILIES)
+# DDPG's case is slow-marked (its compile): the tabular and DDQN cases keep the property in the default suite.
+@pytest.mark.parametrize("fam", [f if f != "ddpg" else pytest.param(f, marks=pytest.mark.slow) for f in FAMILIES])
 def test_the_same_seed_twice_is_bitwise_identical_and_the_progress_bar_changes_nothing(fam, monkeypatch):
     seen = {"callbacks": 0}
     advance, close = Progress.advance, Progress.close
@@ -196,7 +197,8 @@ RERUN = {
 }
 
 
-@pytest.mark.parametrize("fam", list(RERUN))  # the tabular family: tests/test_cli.py
+@pytest.mark.parametrize("fam", [f if f != "ddpg" else pytest.param(f, marks=pytest.mark.slow)
+                                 for f in RERUN])  # the tabular family: tests/test_cli.py; DDPG's case slow
 def test_a_stored_row_reruns_alone_from_its_metadata_and_a_changed_one_is_reported(fam, tmp_path, capsys):
     argv = ["sweep", *RERUN[fam], "--grid", "criterion=0,1,2", "--seeds", "2", "--chunk-size", "4",
             "--name", fam, "--out", str(tmp_path), "--quiet"]

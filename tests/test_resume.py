@@ -43,6 +43,7 @@ def test_a_changed_sweep_refuses_the_old_chunks_unless_restarted(tmp_path):
     np.testing.assert_array_equal(fresh.metrics["final"], direct.metrics["final"])
 
 
+@pytest.mark.slow  # a killed process; resume itself stays covered by tests/test_faults.py and tests/test_cli.py
 def test_a_run_killed_mid_chunk_resumes_to_the_uninterrupted_result(tmp_path):
     killed, clean = tmp_path / "killed", tmp_path / "clean"
     killed.mkdir(), clean.mkdir()

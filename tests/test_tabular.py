@@ -172,6 +172,7 @@ def test_seeds_differ_same_seed_identical_and_alone_equals_in_a_1000_agent_sweep
     assert len({q.tobytes() for q in qs}) == len(qs)  # every seed and α its own trajectory
 
 
+@pytest.mark.slow  # batch independence stays covered by the 1,000-agent test and tests/test_reproducibility.py
 def test_float32_cliff_agent_is_bitwise_the_same_alone_in_a_big_sweep_and_in_slices():
     # float32 T-Cliff with optimistic q_init: many argmax ties, so one ulp of difference in a
     # bootstrap (a batch-size dependent reduction, or scalar code for a batch of one) would show.
