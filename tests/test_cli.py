@@ -241,12 +241,18 @@ def test_render_draws_a_stored_tabular_agent_episode(swept, tmp_path, capsys):
     out = tmp_path / "e.gif"
     assert cli.main(["render", str(swept / "s"), "--row", "4", "--steps", "12", "--fps", "10", "--out", str(out)]) == 0
     steps = int(capsys.readouterr().out.split(": ")[1].split(" steps")[0])
+    # The episode replayed here from the stored agent, with the command's defaults: its own length.
+    from ecjax import play
+
+    cfg, agent, _ = cli._saved_agent(str(swept / "s"), 4)
+    ro = play.rollout(cfg, agent, play.default_explore(cfg), seed=0, steps=12)
+    assert steps == len(ro["reward"])
     gif = Image.open(out)
     shown = 0  # Pillow merges repeated frames into one longer frame: count them by their time on screen
     for i in range(gif.n_frames):
         gif.seek(i)
         shown += gif.info["duration"]
-    assert 1 <= steps <= 12 and shown == (steps + 1) * 100  # 10 frames per second: the first state, then each step
+    assert steps == 12 and shown == (steps + 1) * 100  # --steps 12 recorded; 10 frames per second: the first state, then each step
     assert cli.main(["render", str(swept / "s"), "--row", "4", "--steps", "5", "--out", str(tmp_path / "e.png")]) == 0
     assert Image.open(tmp_path / "e.png").size[1] == 80  # a strip of the 4 x 12 grid's frames
 
