@@ -255,7 +255,8 @@ def cmd_sweep(args) -> int:
     from ecjax.sweeps import save, sweep
     from ecjax.sweeps.store import check_writable
 
-    _distributed(args)  # before anything touches JAX
+    _host_devices(args.host_devices)  # before anything touches JAX
+    _distributed(args)
     compilation_cache(args.no_cache)
     spec = resolve(args)
     name = args.name or f"{spec['experiment']}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
@@ -264,14 +265,15 @@ def cmd_sweep(args) -> int:
     writer = jax.process_index() == 0
     if writer:  # a finished sweep is never lost to a folder that could not be written
         check_writable(args.out, name, overwrite=args.overwrite or args.resume)
-    devices = None if args.devices is None else ("all" if args.devices == "all" else int(args.devices))
+    devices = "all" if args.devices == "all" else _device_count(args.devices)
     run, cfg, g = build(spec)
     res = sweep(run, cfg, g, seeds=spec["seeds"], name=name, devices=devices, memory_budget=args.budget,
-                chunk_size=args.chunk_size, split_axes=spec["split_axes"], progress=not args.quiet,
+                chunk_size=args.chunk_size, batch_size=args.batch_size, split_axes=spec["split_axes"], progress=not args.quiet,
                 resume=(Path(args.out) / f".{name}.resume") if args.resume else None, restart=args.restart,
                 keep=spec["keep"] or None)
     widths = [c["chunk_width"] for c in res.timing["calls"]]
-    spec = {**spec, "devices": devices, "chunk_widths": widths}
+    spec = {**spec, "devices": res.timing["devices"], "chunk_widths": widths,  # the count used, for rerun
+            "batch_size": args.batch_size}
     if writer:  # every process holds the whole result; one writes it
         out = save(res, name, config=cfg, root=args.out, overwrite=args.overwrite or args.resume,
                    extra={"cli": {**spec, "processes": jax.process_count()}})
@@ -300,6 +302,30 @@ def compilation_cache(off: bool) -> str | None:
     if jax.config.jax_compilation_cache_dir is None:  # a cache set by the caller (e.g. the tests) is kept
         jax.config.update("jax_compilation_cache_dir", str(folder))
     return str(folder)
+
+
+def _device_count(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"argument --devices must be 'all' or a count of local devices; got {text!r}") from None
+
+
+def _host_devices(count: int | None) -> None:
+    """One host device per core (or ``--host-devices N``), so that the sweep shards over every core.
+
+    Run in-process after JAX has started (``cli.main`` from Python), the default keeps JAX's devices as
+    they are (the sweep warns if they are fewer than the cores); an explicit count that cannot be had is
+    refused."""
+    from ecjax import host
+
+    if count is not None and count < 1:
+        raise ValueError(f"argument --host-devices must be a positive integer; got {count}")
+    try:
+        host.use_all_cores(count)
+    except RuntimeError as e:
+        if count is not None:
+            raise ValueError(f"argument --host-devices: {e}") from e
 
 
 def _distributed(args) -> None:
@@ -417,6 +443,9 @@ def cmd_rerun(args) -> int:
     from ecjax.sweeps import axis, grid, sweep
     from ecjax.sweeps.store import provenance
 
+    _host_devices(None)  # the sweep's own device layout, where this machine has the same cores
+    import jax
+
     compilation_cache(args.no_cache)
     table, meta = _load(args.results)
     spec = meta.get("cli")
@@ -440,8 +469,14 @@ def cmd_rerun(args) -> int:
     combos = [tuple(np.asarray(pts[n][i]).tolist() for n in static) for i in range(g.size)]
     group = list(dict.fromkeys(map(str, combos))).index(str(combos[point]))
     widths = spec.get("chunk_widths") or [2] * (group + 1)
-    res = sweep(run, cfg, one, seeds=[seed], devices=spec.get("devices"), pad_to=int(widths[group]),
-                split_axes=spec.get("split_axes", []), progress=False, keep=spec.get("keep") or None)
+    devices = spec.get("devices")
+    if isinstance(devices, int) and devices > jax.local_device_count():
+        print(f"note: the sweep ran on {devices} devices, this process has {jax.local_device_count()}: the deep "
+              "learners' numbers may differ in rounding")
+        devices = "all"
+    res = sweep(run, cfg, one, seeds=[seed], devices=devices, pad_to=int(widths[group]),
+                split_axes=spec.get("split_axes", []), progress=False, keep=spec.get("keep") or None,
+                batch_size=spec.get("batch_size"))
     stored = table.iloc[args.row]
     mismatches = _agent_mismatches(args.results, args.row, res) if spec.get("keep") else []
     for k, v in res.metrics.items():
@@ -645,9 +680,14 @@ def main(argv=None) -> int:
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="a config builder argument")
     s.add_argument("--grid", action="append", metavar="AXIS=SPEC", help="an axis: a,b,c or start:stop:count")
     s.add_argument("--seeds", type=int, default=None)
-    s.add_argument("--devices", default=None, help="'all' or a count of local devices")
+    s.add_argument("--devices", default="all", help="'all' (default) or a count of local devices")
+    s.add_argument("--host-devices", type=int, default=None,
+                   help="JAX CPU devices in this process (default: one per core of its affinity mask)")
     s.add_argument("--budget", default=None, help="memory budget per call, e.g. 8GiB (default: half the free memory)")
     s.add_argument("--chunk-size", type=int, default=None)
+    s.add_argument("--batch-size", type=int, default=None,
+                   help="agents per lax.map slice inside each compiled call: speed and memory only (tabular: 250-500 "
+                        "keeps their tables in cache, 1.7x faster on a 2-core Xeon)")
     s.add_argument("--resume", action="store_true",
                    help="keep finished chunks in OUT/.NAME.resume/ and pick a killed run up (replaces OUT/NAME)")
     s.add_argument("--restart", action="store_true", help="with --resume: discard chunks of a different sweep")

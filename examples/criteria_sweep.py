@@ -15,6 +15,7 @@ import argparse
 
 import numpy as np
 
+import ecjax.host
 from ecjax import presets
 from ecjax.report import stats
 from ecjax.sweeps import grid, save, sweep
@@ -62,4 +63,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    ecjax.host.use_all_cores()  # before any JAX operation: one CPU device per core, which sweep shards over
     main()

@@ -39,6 +39,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ecjax import host  # noqa: E402
 from ecjax.dp import alpha as al  # noqa: E402
 from ecjax.dp import bounds, operators as bm  # noqa: E402
 from ecjax.dp.mdp import uniform_policy  # noqa: E402
@@ -269,4 +270,5 @@ def main(argv=None) -> Path:
 
 
 if __name__ == "__main__":
+    host.use_all_cores()  # before any JAX operation: the sweep shards over every core
     main()

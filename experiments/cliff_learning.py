@@ -26,6 +26,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
+from ecjax import host  # noqa: E402
 from ecjax import criterion as crit  # noqa: E402
 from ecjax.dp import alpha as al  # noqa: E402
 from ecjax.dp import operators as bm  # noqa: E402
@@ -157,4 +158,5 @@ def main(argv=None) -> Path:
 
 
 if __name__ == "__main__":
+    host.use_all_cores()  # before any JAX operation: the sweep shards over every core
     main()

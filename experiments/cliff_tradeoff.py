@@ -29,6 +29,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ecjax import host  # noqa: E402
 from ecjax.dp.mdp import uniform_policy  # noqa: E402
 from ecjax.dp.tradeoff import TradeoffConfig, measure_tradeoff  # noqa: E402
 from ecjax.envs.cliff import t_cliff_walking  # noqa: E402
@@ -174,4 +175,5 @@ def main(argv=None) -> Path:
 
 
 if __name__ == "__main__":
+    host.use_all_cores()  # before any JAX operation: the sweep shards over every core
     main()

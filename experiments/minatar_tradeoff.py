@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ecjax import host
 from ecjax import criterion as crit
 from ecjax.deep import ddqn
 from ecjax.envs import gym
@@ -312,4 +313,5 @@ def _draw_improvement(ax, g: dict, colors: dict, game: str) -> None:
 
 
 if __name__ == "__main__":
+    host.use_all_cores()  # before any JAX operation: the sweep shards over every core
     main()

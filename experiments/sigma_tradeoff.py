@@ -30,6 +30,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ecjax import host  # noqa: E402
 from ecjax.dp import bounds  # noqa: E402
 from ecjax.dp import sigma as sg  # noqa: E402
 from ecjax.dp.sigma_tradeoff import (  # noqa: E402
@@ -267,4 +268,5 @@ def main(argv=None) -> Path:
 
 
 if __name__ == "__main__":
+    host.use_all_cores()  # before any JAX operation: the sweep shards over every core
     main()

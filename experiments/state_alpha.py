@@ -32,6 +32,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)  # every exact number in float64
 
+from ecjax import host  # noqa: E402
 from ecjax.dp import state_alpha as sa  # noqa: E402
 from ecjax.dp import tradeoff as tr  # noqa: E402
 from ecjax.dp.mdp import random_mdp  # noqa: E402
@@ -188,4 +189,5 @@ def figure(cliff: list[dict], maps: dict, layout):
 
 
 if __name__ == "__main__":
+    host.use_all_cores()  # before any JAX operation: the sweep shards over every core
     main()

@@ -33,6 +33,7 @@ jax.config.update("jax_enable_x64", True)  # the exact evaluations and the oracl
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ecjax import host  # noqa: E402
 from ecjax import criterion as crit  # noqa: E402
 from ecjax.dp import alpha as al  # noqa: E402
 from ecjax.dp import state_alpha as sa  # noqa: E402
@@ -207,4 +208,5 @@ def main(argv=None) -> Path:
 
 
 if __name__ == "__main__":
+    host.use_all_cores()  # before any JAX operation: the sweep shards over every core
     main()

@@ -12,6 +12,9 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="ecjax-test-xla-cache-"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+# The suite runs on one CPU device (tests that need several start their own processes): JAX's backend is
+# started here, so that nothing run in-process (ecjax's CLI calls ecjax.host.use_all_cores) can change it.
+jax.devices()
 
 
 @pytest.fixture

@@ -111,6 +111,11 @@ def test_show_and_plot(swept, capsys):
     # no allocation until the kernel kills us: the host tables are counted first
     (["sweep", "cliff-qlearning", "--seeds", "1000000000", "--budget", "1GB"], "memory_budget"),
     (["sweep", "cliff-qlearning", "--name", "x" * 300], "name"),
+    (["sweep", "cliff-qlearning", "--devices", "two"], "--devices"),
+    (["sweep", "cliff-qlearning", "--host-devices", "0"], "--host-devices"),
+    # in-process, JAX already runs on its devices: an explicit other count cannot be had
+    (["sweep", "cliff-qlearning", "--host-devices", "7"], "before any JAX operation"),
+    (["sweep", "cliff-qlearning", "--batch-size", "1"], "batch_size"),
 ])
 def test_bad_input_is_refused_with_a_clear_error_and_nothing_written(argv, match, tmp_path, capsys):
     rc = cli.main(argv + (["--out", str(tmp_path), "--quiet"] if argv[0] == "sweep" else []))

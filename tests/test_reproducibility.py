@@ -153,8 +153,10 @@ def test_two_forced_devices_and_two_processes_give_the_same_bits(fam, spmd):
     # 2 devices of one process and 1 device in each of 2 processes: the same program per device, the same bits
     same(runs["processes"], runs["devices"], f"{fam}: 2 processes against 2 devices")
     info = json.loads((spmd / "processes" / "info.json").read_text())
-    assert info == {"processes": 2, "devices": 2, "local": 1, "resume_chunks": 1}  # only process 0 wrote
-    assert json.loads((spmd / "devices" / "info.json").read_text())["devices"] == 2
+    # only process 0 wrote; a sweep left at its default devices spans every process's devices
+    assert info == {"processes": 2, "devices": 2, "local": 1, "resume_chunks": 1, "default_sweep_devices": 2}
+    two = json.loads((spmd / "devices" / "info.json").read_text())
+    assert two["devices"] == 2 and two["default_sweep_devices"] == 2  # host.use_all_cores(2), then the default
     one = base(fam).metrics
     if fam == "tabular":  # fixed-order reductions: bitwise on any number of devices
         same(runs["devices"], one, f"{fam}: 2 devices against one")

@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ecjax import host
 from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps import distributed, fields, memory
 from ecjax.sweeps import metrics as metrics_of
@@ -225,7 +226,7 @@ def sweep(
     name: str | None = None,
     batch_size: int | None = None,
     split_axes: Sequence[str] = (),
-    devices: int | str | Sequence[Any] | None = None,
+    devices: int | str | Sequence[Any] | None = "all",
     memory_budget: int | float | str | None = None,
     chunk_size: int | None = None,
     resume: str | os.PathLike | None = None,
@@ -254,10 +255,12 @@ def sweep(
         rows are as without it; numbers agree to rounding, not bitwise (an unbatched leaf can
         compile to fused multiply-adds that a batched one does not).
       devices: shard the agent axis over several devices, one jit (``shard_map``: each device
-        runs its block of agents as one device would).  ``None``: the default device; ``"all"``:
-        every local device; an int: that many local devices; or a list of devices.  On a CPU,
-        ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set before JAX starts) makes N
-        host devices, one thread each.  Each device's block holds at least two agents.  After
+        runs its block of agents as one device would).  ``"all"`` (default): every local device;
+        ``None``: the default device alone; an int: that many local devices; or a list of devices.
+        On a CPU, :func:`ecjax.host.use_all_cores` (called before any JAX operation; the ``ecjax``
+        command and ``experiments/`` call it) makes one host device per core, and a sweep on fewer
+        devices than cores warns once (:class:`ecjax.host.CoresWarning`).  Each device's block holds
+        at least two agents.  After
         ``jax.distributed.initialize`` (several processes or hosts), ``None`` and ``"all"`` mean every
         device of every process (:mod:`ecjax.sweeps.distributed`).
       memory_budget: bytes the sweep may use (an int, or ``"8GiB"``, ``"500MB"``); default half the
@@ -385,7 +388,8 @@ class _Runner:
     def timing(self, wall_s: float, host: int) -> dict[str, Any]:
         """The sweep's timing and plan, as :attr:`SweepResult.timing` holds them."""
         return {"compile_s": self.compile_s, "run_s": self.run_s, "wall_s": wall_s, "chunks": self.chunks,
-                "chunks_run": self.chunks_run, "memory_budget": self.budget, "host_bytes": host, "calls": self.plan}
+                "chunks_run": self.chunks_run, "memory_budget": self.budget, "host_bytes": host, "calls": self.plan,
+                "devices": self.D}
 
     def _args(self, group: _Group, start: int, width: int):
         chunk = group.rows[start:start + width]
@@ -516,6 +520,9 @@ def _mesh(devices) -> Any:
     if isinstance(devices, str):
         if devices != "all":
             raise ValueError(f"argument 'devices' must be None, 'all', a count or a list of devices; got {devices!r}")
+        host.check_cores(len(local))
+        if len(local) == 1:  # the one-device program, as devices=None
+            return None
         chosen = local
     elif isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
         if not 1 <= devices <= len(local):

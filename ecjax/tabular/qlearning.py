@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from ecjax import _checks
+from ecjax import _checks, _random
 from ecjax._numerics import ordered_cumsum, ordered_dot, ordered_sum
 from ecjax.sweeps import fields, metrics, progress
 from ecjax import criterion as crit
@@ -462,7 +462,7 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
     C = max(c for c in range(1, min(K, 64) + 1) if K % c == 0)
 
     def chunk(state, c):
-        u = jax.random.uniform(jax.random.fold_in(k_run, c), (C, 2), dtype=mdp.r.dtype)
+        u = _random.uniform(jax.random.fold_in(k_run, c), (C, 2), mdp.r.dtype)  # jax.random.uniform's bits, faster
         progress.tick((c + 1) * C, cfg.num_steps, C)  # traces nothing unless a sweep shows progress
         return jax.lax.scan(lambda st, ui: step(cfg, st, ui, tab), state, u)
 

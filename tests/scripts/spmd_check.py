@@ -13,11 +13,13 @@ import sys
 from pathlib import Path
 
 out, mode = Path(sys.argv[1]), sys.argv[2]
-if mode == "devices":
-    os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={int(sys.argv[3])}"
-
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+
+from ecjax import host  # noqa: E402
+
+if mode == "devices":
+    host.use_all_cores(int(sys.argv[3]))  # as the ecjax command and experiments/ do, with a chosen count
 
 jax.config.update("jax_enable_x64", True)  # as tests/conftest.py: the parent compares in the same precision
 if mode == "process":
@@ -27,6 +29,8 @@ if mode == "process":
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from families import FAMILIES, flat, run  # noqa: E402
 
+from ecjax.sweeps import sweep  # noqa: E402
+
 writer = jax.process_index() == 0
 out.mkdir(parents=True, exist_ok=True)
 for fam in FAMILIES:
@@ -34,7 +38,9 @@ for fam in FAMILIES:
     res = run(fam, devices="all", resume=out / "resume" if fam == "tabular" else None)
     if writer:
         np.savez(out / f"{fam}.npz", **flat(res))
+default = sweep(lambda c, k: jax.random.uniform(k), None, None, seeds=4)  # devices left at its default
 if writer:
     info = {"processes": jax.process_count(), "devices": len(jax.devices()), "local": len(jax.local_devices()),
-            "resume_chunks": len(list((out / "resume" / "chunks").glob("*.npz")))}
+            "resume_chunks": len(list((out / "resume" / "chunks").glob("*.npz"))),
+            "default_sweep_devices": default.timing["devices"]}
     (out / "info.json").write_text(json.dumps(info))
