@@ -1,13 +1,17 @@
-"""``jax.random.uniform``'s numbers, bit for bit, at the cost of an unrolled Threefry.
+"""JAX's default random numbers, bit for bit, at the cost of an unrolled Threefry.
 
-JAX lowers Threefry-2x32 on the CPU as a rolled loop (five iterations of four rounds, to keep compile
-times short).  Inside a learner's step loop that loop is a dozen small kernels per draw and costs
-about 10 ns per agent-step, a fifth of a tabular agent's step.  :func:`uniform` computes the same
-function (JAX's default ``threefry2x32`` key, ``jax_threefry_partitionable``: one hash of the element's
-index per 32-bit word, the two output words xor-ed, or joined for 64 bits) with the 20 rounds written
-out, which XLA fuses into one vectorised kernel.  ``tests/test_random.py`` checks it against
-``jax.random.uniform`` for many keys, shapes and both float widths; where its premises do not hold
-(another key implementation, or the non-partitionable layout) it is ``jax.random.uniform`` itself.
+jaxlib 0.10.2 lowers Threefry-2x32 on the CPU as a rolled loop (five iterations of four rounds, to keep
+compile times short).  Inside a learner's step loop each draw, split or fold-in is then a loop of a dozen
+small kernels: about 10 ns per tabular agent-step, a fifth of its step, and for one deep agent a few
+hundred kernel launches per step.  :data:`UNROLLED` is a PRNG implementation (``jax.extend.random``)
+that computes JAX's own ``threefry2x32`` functions, in the ``jax_threefry_partitionable`` layout that is
+JAX's default, with the 20 rounds written out, which XLA fuses into one vectorised kernel.
+
+:func:`fast` re-wraps a default key's data as an :data:`UNROLLED` key: every ``jax.random`` function then
+returns exactly what it returns for the original key (``tests/test_random.py`` checks uniform, normal,
+randint, bernoulli, categorical, choice, split and fold_in).  Where its premise does not hold (another key
+implementation, or the non-partitionable layout) :func:`fast` returns the key unchanged.  A learner calls it
+on its own key and never returns the re-wrapped key.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend import random as jex_random
 
 _ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
 
@@ -36,20 +41,42 @@ def threefry2x32(k1: jax.Array, k2: jax.Array, x1: jax.Array, x2: jax.Array) -> 
     return x1, x2
 
 
-def uniform(key: jax.Array, shape: tuple[int, ...], dtype) -> jax.Array:
-    """``jax.random.uniform(key, shape, dtype)`` in [0, 1), the same bits; ``key`` a default (threefry) typed key."""
-    dtype = jnp.dtype(dtype)
-    wide = dtype == jnp.dtype(jnp.float64)
-    if (not jax.config.jax_threefry_partitionable or str(jax.random.key_impl(key)) != "threefry2x32"
-            or dtype not in (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64)) or (wide and not jax.config.jax_enable_x64)
-            or int(np.prod(shape)) >= 2**32):
-        return jax.random.uniform(key, shape, dtype)
-    kd = jax.random.key_data(key)
-    count = jax.lax.iota(jnp.uint32, int(np.prod(shape))).reshape(shape)
-    b1, b2 = threefry2x32(kd[0], kd[1], jnp.zeros_like(count), count)
-    if dtype == jnp.float32:
-        bits = (b1 ^ b2) >> np.uint32(32 - 23) | np.array(1.0, np.float32).view(np.uint32)
-        return jax.lax.max(jnp.float32(0.0), jax.lax.bitcast_convert_type(bits, jnp.float32) - jnp.float32(1.0))
-    bits = (b1.astype(jnp.uint64) << np.uint64(32)) | b2.astype(jnp.uint64)
-    bits = bits >> np.uint64(64 - 52) | np.array(1.0, np.float64).view(np.uint64)
-    return jax.lax.max(jnp.float64(0.0), jax.lax.bitcast_convert_type(bits, jnp.float64) - jnp.float64(1.0))
+def _counts(shape: tuple[int, ...]) -> tuple[jax.Array, jax.Array]:
+    """The element indices as (high, low) 32-bit words, as JAX's partitionable layout numbers them."""
+    size = int(np.prod(shape))
+    if size >= 2**32:
+        raise NotImplementedError(f"ecjax's unrolled Threefry draws fewer than 2**32 numbers at once; asked {shape}")
+    lo = jax.lax.iota(jnp.uint32, size).reshape(shape)
+    return jnp.zeros_like(lo), lo
+
+
+def _split(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    b1, b2 = threefry2x32(key[0], key[1], *_counts(tuple(shape)))
+    return jnp.stack([b1, b2], axis=b1.ndim)
+
+
+def _fold_in(key: jax.Array, data: jax.Array) -> jax.Array:
+    data = jnp.asarray(data, jnp.uint32)  # as JAX's: a uint32 scalar, whose high word is 0
+    b1, b2 = threefry2x32(key[0], key[1], jnp.zeros((1,), jnp.uint32), data.reshape(1))
+    return jnp.concatenate([b1, b2])
+
+
+def _random_bits(key: jax.Array, bit_width: int, shape: tuple[int, ...]) -> jax.Array:
+    b1, b2 = threefry2x32(key[0], key[1], *_counts(tuple(shape)))
+    if bit_width == 64:
+        return (b1.astype(jnp.uint64) << np.uint64(32)) | b2.astype(jnp.uint64)
+    bits = b1 ^ b2
+    return bits if bit_width == 32 else bits.astype({8: jnp.uint8, 16: jnp.uint16}[bit_width])
+
+
+UNROLLED = jex_random.define_prng_impl(
+    key_shape=(2,), seed=jex_random.threefry_prng_impl.seed, split=_split, random_bits=_random_bits,
+    fold_in=_fold_in, name="threefry2x32_unrolled", tag="fry_u")
+
+
+def fast(key: jax.Array) -> jax.Array:
+    """``key`` (a default ``threefry2x32`` typed key) as an :data:`UNROLLED` key: the same numbers, faster."""
+    if (not jax.config.jax_threefry_partitionable or not jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+            or str(jax.random.key_impl(key)) != "threefry2x32"):
+        return key  # a raw uint32 key, another implementation, or the other layout: as it is
+    return jax.random.wrap_key_data(jax.random.key_data(key), impl=UNROLLED)

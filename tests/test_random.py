@@ -1,22 +1,36 @@
-"""ecjax._random.uniform: jax.random.uniform's numbers, bit for bit (the tabular learner draws with it)."""
+"""ecjax._random: JAX's default random numbers, bit for bit, from an unrolled Threefry (the learners use it)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from ecjax import _random
 
+DRAWS = {
+    "uniform32": lambda k, s: jax.random.uniform(k, s, jnp.float32),
+    "uniform64": lambda k, s: jax.random.uniform(k, s, jnp.float64, -2.0, 3.0),
+    "normal32": lambda k, s: jax.random.normal(k, s, jnp.float32),
+    "normal64": lambda k, s: jax.random.normal(k, s, jnp.float64),
+    "randint": lambda k, s: jax.random.randint(k, s, 0, 10_007),
+    "bits8": lambda k, s: jax.random.bits(k, s, jnp.uint8),
+    "bits64": lambda k, s: jax.random.bits(k, s, jnp.uint64),
+    "bernoulli": lambda k, s: jax.random.bernoulli(k, 0.3, s),
+    "categorical": lambda k, s: jax.random.categorical(k, jnp.log(jnp.asarray([0.2, 0.5, 0.3])), shape=s),
+    "choice": lambda k, s: jax.random.choice(k, 100, s, replace=True),
+    "split": lambda k, s: jax.random.key_data(jax.random.split(k, s)),
+    "fold_in": lambda k, s: jax.random.key_data(jax.random.fold_in(jax.random.fold_in(k, 7), 2**31 + 5)),
+}
 
-@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
-@pytest.mark.parametrize("shape", [(), (1,), (64, 2), (7, 3, 5), (1001,)])
-def test_uniform_is_jax_random_uniform_bit_for_bit(dtype, shape):
+
+def test_every_draw_is_jax_randoms_bit_for_bit():
+    shapes = {d: [(1,), (64, 2), (7, 3, 5)] + ([] if d == "split" else [()]) for d in DRAWS}
     keys = jax.random.split(jax.random.fold_in(jax.random.key(11), 3), 6)
-    ours = jax.jit(jax.vmap(lambda k: _random.uniform(k, shape, dtype)))(keys)
-    theirs = jax.vmap(lambda k: jax.random.uniform(k, shape, dtype))(keys)
-    assert ours.dtype == theirs.dtype and ours.shape == theirs.shape == (6, *shape)
-    np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))
-    assert np.all((np.asarray(ours) >= 0) & (np.asarray(ours) < 1))
+    both = lambda k: {d: [(f(_random.fast(k), s), f(k, s)) for s in shapes[d]] for d, f in DRAWS.items()}
+    out = jax.jit(jax.vmap(both))(keys)  # one program for every draw
+    for d, pairs in out.items():
+        for s, (ours, theirs) in zip(shapes[d], pairs):
+            assert ours.dtype == theirs.dtype and ours.shape == theirs.shape and ours.shape[0] == 6, (d, s)
+            np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs), err_msg=f"{d} {s}")
 
 
 def test_threefry_matches_the_published_test_vector():
@@ -27,7 +41,8 @@ def test_threefry_matches_the_published_test_vector():
     assert [int(v) for v in out] == [0xC4923A9C, 0x483DF7A0]
 
 
-def test_other_key_implementations_fall_back_to_jax_random():
-    k = jax.random.key(5, impl="rbg")
-    ours, theirs = _random.uniform(k, (4, 2), jnp.float32), jax.random.uniform(k, (4, 2), jnp.float32)
-    np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))
+def test_the_unrolled_key_is_one_and_other_keys_are_left_alone():
+    k = jax.random.key(5)
+    assert "threefry2x32_unrolled" in repr(jax.random.key_impl(_random.fast(k)))
+    rbg = jax.random.key(5, impl="rbg")
+    assert _random.fast(rbg) is rbg

@@ -37,7 +37,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from ecjax import _checks
+from ecjax import _checks, _random
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
 from ecjax.sweeps import agents, fields, metrics, progress
@@ -614,7 +614,7 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     first env step whose losses, or the block's final parameters, were non-finite); and two scalars,
     ``diverged`` and ``diverged_step`` (:mod:`ecjax.deep.health`).  :func:`train` returns the curves only.
     """
-    k_init, k_run, k_eval = jax.random.split(key, 3)
+    k_init, k_run, k_eval = jax.random.split(_random.fast(key), 3)  # the same numbers, unrolled Threefry
     ts = init(cfg, k_init)
     unit = cfg.train_every * cfg.num_envs
     units_per_block = cfg.eval_every // unit

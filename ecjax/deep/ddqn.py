@@ -31,7 +31,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from ecjax import _checks
+from ecjax import _checks, _random
 from ecjax._numerics import pairwise_mean
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
@@ -363,7 +363,7 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     and two scalars, ``diverged`` and ``diverged_step`` (:mod:`ecjax.deep.health`).
     """
     net = network(cfg)
-    k_init, k_run, k_eval = jax.random.split(key, 3)
+    k_init, k_run, k_eval = jax.random.split(_random.fast(key), 3)  # the same numbers, unrolled Threefry
     ts = init(cfg, net, k_init)
     unit = cfg.train_every * cfg.num_envs                 # env steps per gradient step
     units_per_block = cfg.eval_every // unit

@@ -453,7 +453,7 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
     ecfg, cfg = cfg, learner_config(cfg)
     mdp, tab = cfg.mdp, sampling_tables(cfg)
     exact = exact_solution(ecfg)
-    k_start, k_run = jax.random.split(key)
+    k_start, k_run = jax.random.split(_random.fast(key))  # the same numbers, drawn by an unrolled Threefry
     state = init_state(cfg, tab.p0_succ[_sample(tab.p0_cdf, jax.random.uniform(k_start, dtype=mdp.r.dtype))])
     K, n_blocks = cfg.eval_every, cfg.num_steps // cfg.eval_every
 
@@ -462,7 +462,7 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
     C = max(c for c in range(1, min(K, 64) + 1) if K % c == 0)
 
     def chunk(state, c):
-        u = _random.uniform(jax.random.fold_in(k_run, c), (C, 2), mdp.r.dtype)  # jax.random.uniform's bits, faster
+        u = jax.random.uniform(jax.random.fold_in(k_run, c), (C, 2), dtype=mdp.r.dtype)
         progress.tick((c + 1) * C, cfg.num_steps, C)  # traces nothing unless a sweep shows progress
         return jax.lax.scan(lambda st, ui: step(cfg, st, ui, tab), state, u)
 
