@@ -13,7 +13,9 @@ fresh process with its own CPU affinity (the device count is fixed when JAX star
 * ``numba``: a compiled loop over agents (``prange``) and steps, the same algorithm box line by line
   (ecjax's sampling tables, two uniforms per step, each serving two draws), one xorshift RNG per agent:
   the "hand-compiled" baseline, on one core and on every core;
-* ``numpy``: the update vectorised over agents, a Python loop over steps (``--numpy-steps`` steps).
+* ``numpy``: the update vectorised over agents, a Python loop over steps (``--numpy-steps`` steps);
+* ``ecjax`` on one core again with ``XLA_FLAGS=--xla_cpu_prefer_vector_width=512`` (XLA:CPU's default is 256-bit
+  vectors, AVX-512 has 512), checked bitwise against the default.
 
 Checked, and recorded: the sweep's values are bitwise the same on one device and on one per core; Numba
 runs the same algorithm (per cell, the mean exact value v of π^α(π̂, π0) at the start, computed by the
@@ -40,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 WORKERS = ("ecjax", "numba", "numpy")
+VECTOR512 = "--xla_cpu_prefer_vector_width=512"
 
 
 # ---------------------------------------------------------------------------------------------- the workload
@@ -295,14 +298,16 @@ def agreement(a, ecjax_metrics: dict, numba_q: np.ndarray, numba_qa: np.ndarray)
 # ---------------------------------------------------------------------------------------------- driver
 
 
-def spawn(a, worker: str, cores: set[int], count: int, arrays: Path) -> dict:
-    """Runs one worker in a fresh process pinned to ``cores``; returns its record."""
+def spawn(a, worker: str, cores: set[int], count: int, arrays: Path, xla_flags: str = "") -> dict:
+    """Runs one worker in a fresh process pinned to ``cores`` (with ``xla_flags`` as XLA_FLAGS); returns its record."""
     argv = [sys.executable, __file__, "--worker", worker, "--count", str(count), "--arrays", str(arrays),
             "--seeds", str(a.seeds), "--steps", str(a.steps), "--batch-size", str(a.batch_size),
             "--numpy-steps", str(a.numpy_steps), "--loop-agents", str(a.loop_agents)]
     if a.one_core_extras_for == (worker, len(cores), count):
         argv.append("--one-core-extras")
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    if xla_flags:
+        env["XLA_FLAGS"] = xla_flags
     done = subprocess.run(argv, env=env, capture_output=True, text=True, preexec_fn=lambda: os.sched_setaffinity(0, cores))
     if done.returncode != 0:
         raise SystemExit(f"bench_tabular: the {worker} worker on cores {sorted(cores)} failed:\n{done.stderr[-3000:]}")
@@ -358,17 +363,21 @@ def main(argv=None):
             "numba_one_core": spawn(a, "numba", one, 1, arr),
             "numba_all_cores": spawn(a, "numba", every, C, arr),  # its arrays are the ones checked
             "numpy_one_core": spawn(a, "numpy", one, 1, arr),
+            # XLA:CPU vectorises with 256-bit registers by default; AVX-512 machines have 512
+            "ecjax_one_core_vector512": spawn(a, "ecjax", one, 1, arr, VECTOR512),
         }
         with np.load(arr) as z:
             numba_q, numba_qa = z["q"], z["q_alpha"]
     a.one_core_extras_for = None
     e1, eC, e1d = runs["ecjax_one_core"], runs["ecjax_all_cores"], runs["ecjax_all_cores_one_device"]
     n1, nC = runs["numba_one_core"], runs["numba_all_cores"]
-    bitwise = all(np.array_equal(np.asarray(e1["metrics"][k]), np.asarray(eC["metrics"][k])) for k in e1["metrics"])
+    same = lambda r: all(np.array_equal(np.asarray(e1["metrics"][k]), np.asarray(r["metrics"][k])) for k in e1["metrics"])
+    bitwise, e512 = same(eC), runs["ecjax_one_core_vector512"]
     agree = agreement(a, e1["metrics"], numba_q, numba_qa)
     rates = {"ecjax_one_core": e1["rate"], "ecjax_all_cores": eC["rate"], "ecjax_all_cores_one_device": e1d["rate"],
              "ecjax_one_core_one_vmap": e1["one_vmap_rate"], "ecjax_one_core_python_loop": e1["python_loop_rate"],
-             "numba_one_core": n1["rate"], "numba_all_cores": nC["rate"], "numpy_one_core": runs["numpy_one_core"]["rate"]}
+             "numba_one_core": n1["rate"], "numba_all_cores": nC["rate"], "numpy_one_core": runs["numpy_one_core"]["rate"],
+             "ecjax_one_core_vector512": e512["rate"]}
     ratios = {
         "ecjax_all_cores_over_one_core": eC["rate"] / e1["rate"],
         "ecjax_all_cores_over_one_device": eC["rate"] / e1d["rate"],
@@ -377,6 +386,8 @@ def main(argv=None):
         "ecjax_over_numpy_per_core": e1["rate"] / runs["numpy_one_core"]["rate"],
         "ecjax_sliced_over_one_vmap": e1["rate"] / e1["one_vmap_rate"],
         "ecjax_vmapped_over_python_loop": e1["rate"] / e1["python_loop_rate"],
+        "ecjax_vector512_over_default": e512["rate"] / e1["rate"],
+        "numba_over_ecjax_vector512_per_core": n1["rate"] / e512["rate"],
     }
     record = {
         "benchmark": "tabular learners on T-Cliff-Walking, the study configuration, per core and on every core",
@@ -388,7 +399,8 @@ def main(argv=None):
                     "met": {"all_cores": ratios["ecjax_all_cores_over_one_core"] >= 1.9,
                             "per_core": ratios["numba_over_ecjax_per_core"] <= 1.5}},
         "checks": {"one_device_and_one_per_core_bitwise_equal": bitwise,
-                   "one_vmap_and_slices_bitwise_equal": e1["one_vmap_identical"], "numba_agreement": agree},
+                   "one_vmap_and_slices_bitwise_equal": e1["one_vmap_identical"], "numba_agreement": agree,
+                   "vector512_bitwise_equal": same(e512), "vector512_flags": VECTOR512},
         "devices": {"ecjax_one_core": e1["devices"], "ecjax_all_cores": eC["devices"],
                     "ecjax_all_cores_one_device": e1d["devices"]},
         "sweep_timing": {k: runs[k]["timing"] for k in ("ecjax_one_core", "ecjax_all_cores", "ecjax_all_cores_one_device")},

@@ -85,6 +85,7 @@ def device_info() -> dict[str, Any]:
         "machine": platform.machine(),
         "processor": platform.processor(),
         "x64": bool(jax.config.jax_enable_x64),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),  # they can change the compiled code and its rounding
     }
 
 
