@@ -50,14 +50,11 @@ def run_case(env: str, backend: str | None, agents: int, steps: int) -> dict:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--cases", nargs="+", default=list(CASES), help=f"a subset of {list(CASES)}")
+    p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     p.add_argument("--agents", type=int, nargs="+", default=[2, 20, 100])
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--out", default="results")
     a = p.parse_args(argv)
-    bad = [c for c in a.cases if c not in CASES]
-    if bad:
-        p.error(f"argument --cases: {bad} not among {list(CASES)}")
     if min(a.agents) < 1:
         p.error(f"argument --agents must be >= 1; got {a.agents}")
     if a.steps < 2:

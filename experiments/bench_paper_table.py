@@ -31,15 +31,12 @@ GOAL_HOURS, TABLE_STEPS = 3.0, 1_000_000
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tasks", nargs="+", default=list(TASKS))
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--steps", type=int, default=2_000, help="timed env steps per agent (a multiple of 100)")
     p.add_argument("--learning-starts", type=int, default=200)
     p.add_argument("--out", default="results")
     a = p.parse_args(argv)
-    bad = [t for t in a.tasks if t not in TASKS]
-    if bad:
-        p.error(f"argument --tasks: {bad} not among {list(TASKS)}")
     if a.seeds < 1:
         p.error(f"argument --seeds must be >= 1; got {a.seeds}")
     if a.steps < 100 or a.steps % 100:
