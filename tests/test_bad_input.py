@@ -195,6 +195,7 @@ SCRIPTS = [
     ("bench_scaling", ["--families", "nope"], "--families"),
     ("bench_scaling", ["--tabular-agents", "0"], "--tabular-agents"),
     ("bench_memory", ["--agents", "1"], "--agents"),
+    ("bench_ceiling", ["--agents", "0"], "--agents"),
 ]
 
 
