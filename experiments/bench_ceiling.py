@@ -35,8 +35,8 @@
 Only ratios within one run count: the machine may be shared (the load average at the start and the
 end is recorded).  Writes ``results/benchmarks/ceiling.json`` and ``ceiling.md``.
 
-    python experiments/bench_ceiling.py            # 10-15 minutes on a shared 2-core box
-    python experiments/bench_ceiling.py --quick    # ~1.5 minutes: 1 and 100 agents, one variant, short windows
+    python experiments/bench_ceiling.py            # ~15 minutes on a shared 2-core box (load 3)
+    python experiments/bench_ceiling.py --quick    # ~1.5 minutes (load 3): fp32, 100 agents, one variant
     python experiments/bench_ceiling.py --xla-flags=--xla_cpu_experimental_ynn_fusion_type=dot
 """
 
@@ -427,10 +427,10 @@ def markdown(rec) -> str:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--agents", type=int, nargs="+", default=None, help="agent counts (default 1 10 100; --quick 1 100)")
+    p.add_argument("--agents", type=int, nargs="+", default=None, help="agent counts (default 1 10 100; --quick 100)")
     p.add_argument("--variant-agents", type=int, nargs="+", default=None,
                    help="agent counts at which the --xla-flags variants are timed (default 1 100; --quick 100)")
-    p.add_argument("--dtypes", nargs="+", default=list(DTYPES), help="fp32 and/or bf16")
+    p.add_argument("--dtypes", nargs="+", default=None, help="fp32 and/or bf16 (default both; --quick fp32)")
     p.add_argument("--xla-flags", action="append", default=None, metavar="FLAGS",
                    help="an XLA_FLAGS variant timed beside the default flags; repeat for more; write it as "
                         "--xla-flags=--xla_cpu_... (argparse reads a bare '--xla_...' as an option); "
@@ -445,13 +445,14 @@ def main(argv=None):
                    help="time each learner's update alone (bench_ddpg/bench_ddqn parts) against the ceiling "
                         "(default: on, off with --quick)")
     p.add_argument("--quick", action="store_true",
-                   help="1 and 100 agents (variants at 100), 0.05 s windows, no update phase, no probes")
+                   help="fp32 at 100 agents, the first variant only, 0.05 s windows, no update phase, no probes")
     p.add_argument("--worker", choices=["kernels", "probe", "update"], default=None, dest="phase",
                    help=argparse.SUPPRESS)
     p.add_argument("--skip", nargs="*", default=[], help=argparse.SUPPRESS)
     p.add_argument("--out", default="results/benchmarks")
     a = p.parse_args(argv)
-    a.agents = a.agents or ([1, 100] if a.quick else [1, 10, 100])
+    a.agents = a.agents or ([100] if a.quick else [1, 10, 100])
+    a.dtypes = a.dtypes or (["fp32"] if a.quick else list(DTYPES))
     a.variant_agents = a.variant_agents or ([100] if a.quick else [1, 100])
     a.window = a.window if a.window is not None else (0.05 if a.quick else 0.2)
     a.update = (not a.quick) if a.update is None else a.update
@@ -466,7 +467,7 @@ def main(argv=None):
     for d in a.dtypes:
         if d not in DTYPES:
             p.error(f"argument --dtypes: {d!r} is not one of {list(DTYPES)}")
-    flags = DEFAULT_VARIANTS if a.xla_flags is None else [f.strip() for f in a.xla_flags if f.strip()]
+    flags = DEFAULT_VARIANTS[:1 if a.quick else None] if a.xla_flags is None else [f.strip() for f in a.xla_flags if f.strip()]
     probes = (([] if a.quick else DEFAULT_PROBES) if a.probe_flags is None
               else [f.strip() for f in a.probe_flags if f.strip()])
     update_flags = [] if a.update_flags is None else [f.strip() for f in a.update_flags if f.strip()]
