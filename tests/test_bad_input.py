@@ -196,6 +196,11 @@ SCRIPTS = [
     ("bench_scaling", ["--tabular-agents", "0"], "--tabular-agents"),
     ("bench_memory", ["--agents", "1"], "--agents"),
     ("bench_ceiling", ["--agents", "0"], "--agents"),
+    ("bench_tabular", ["--seeds", "1"], "--seeds"),
+    ("bench_tabular", ["--agree-sigmas", "0"], "--agree-sigmas"),
+    ("bench_paper_table", ["--steps", "150"], "--steps"),
+    ("bench_paper_table", ["--tasks", "hoper"], "--tasks"),
+    ("bench_compile", ["--agents", "0"], "--agents"),
 ]
 
 
