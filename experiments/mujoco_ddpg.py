@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -40,6 +41,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ecjax import criterion as crit  # noqa: E402
+from ecjax import host  # noqa: E402
 from ecjax.envs import control  # noqa: E402
 from ecjax.report import figures  # noqa: E402
 from ecjax.sweeps.cli import add_output_arguments, check_output_arguments  # noqa: E402
@@ -132,8 +134,9 @@ def run_env(a, env: str) -> dict:
     x = np.arange(every, steps + 1, every)
     curve_keys = ("train_return", "test_return", "test_return_sigma", "critic_loss", "actor_loss", "q_mean",
                   "episodes_terminated", "episodes_truncated", "test_episodes", "first_bad_step")
+    resume = Path(a.out) / f".{a.name}.resume" / env  # a killed run is picked up where it stopped
     res = sweep(ddpg.train, cfg, g, seeds=a.seeds, name=f"{a.name}/{env}", split_axes=("criterion",),
-                step_axes={k: x for k in curve_keys}, devices=a.devices)
+                step_axes={k: x for k in curve_keys}, devices=a.devices, resume=resume)
     rate = len(res) * steps / res.timing["run_s"]
     print(f"{env} ({backend}): {len(res)} agents × {steps} steps: compile {res.timing['compile_s']:.0f}s, run "
           f"{res.timing['run_s']:.0f}s ({rate:.0f} agent-steps/s)", flush=True)
@@ -143,6 +146,9 @@ def run_env(a, env: str) -> dict:
     save(res, env, config=cfg, root=Path(a.out) / a.name, figure=fig, overwrite=True,
          extra={"experiment": "mujoco_ddpg", "env": env, "backend": backend, "final": final, "env_wall_s": wall,
                 "agent_steps_per_s": rate, "final_points": a.final_points})
+    shutil.rmtree(resume, ignore_errors=True)  # the folder is whole: its chunks are no longer needed
+    if resume.parent.is_dir() and not any(resume.parent.iterdir()):
+        resume.parent.rmdir()
     return {"env": env, "backend": backend, "steps": steps, "eval_every": every, "agents": len(res), "sigmas": sigmas,
             "final": final, "bands": bands, "x": x.tolist(), "timing": res.timing, "agent_steps_per_s": rate,
             "wall_s": wall}
@@ -299,4 +305,5 @@ def print_table(by_env: dict) -> None:
 
 
 if __name__ == "__main__":
+    host.use_all_cores()  # before any JAX operation; with --devices all one sweep shards over every core
     main()
