@@ -268,7 +268,8 @@ def cmd_sweep(args) -> int:
     devices = "all" if args.devices == "all" else _device_count(args.devices)
     run, cfg, g = build(spec)
     res = sweep(run, cfg, g, seeds=spec["seeds"], name=name, devices=devices, memory_budget=args.budget,
-                chunk_size=args.chunk_size, batch_size=args.batch_size, split_axes=spec["split_axes"], progress=not args.quiet,
+                chunk_size=args.chunk_size, batch_size=args.batch_size, split_axes=spec["split_axes"],
+                progress=not args.quiet,
                 resume=(Path(args.out) / f".{name}.resume") if args.resume else None, restart=args.restart,
                 keep=spec["keep"] or None)
     widths = [c["chunk_width"] for c in res.timing["calls"]]
@@ -687,7 +688,7 @@ def main(argv=None) -> int:
     s.add_argument("--chunk-size", type=int, default=None)
     s.add_argument("--batch-size", type=int, default=None,
                    help="agents per lax.map slice inside each compiled call: speed and memory only (tabular: 250-500 "
-                        "keeps their tables in cache, 1.7x faster on a 2-core Xeon)")
+                        "keep their tables in cache, about 2x one vmap over thousands; bench_tabular.py)")
     s.add_argument("--resume", action="store_true",
                    help="keep finished chunks in OUT/.NAME.resume/ and pick a killed run up (replaces OUT/NAME)")
     s.add_argument("--restart", action="store_true", help="with --resume: discard chunks of a different sweep")
