@@ -75,6 +75,8 @@ def parse_args(argv=None):
     p.add_argument("--parallel", action=argparse.BooleanOptionalAction, default=(os.cpu_count() or 1) >= 2)
     p.add_argument("--devices", default=None, help="shard each sweep's agents over local devices ('all' or a count); "
                    "on a CPU set XLA_FLAGS=--xla_force_host_platform_device_count=N first")
+    p.add_argument("--untrained-only", action="store_true",
+                   help="only the untrained baseline: each env's initial actor tested, -> OUT/NAME/untrained.json")
     add_output_arguments(p, "mujoco_ddpg")
     a = p.parse_args(argv)
     for e in a.envs + a.grid_envs:
@@ -212,10 +214,32 @@ def env_figure(env, res):
                                  title=f"{env}, σ = {TABLE_SIGMA}", width=4.2, height=3.0)
 
 
+def untrained(a, env: str) -> dict:
+    """The untrained baseline: the initial actor's noiseless test return (mean ± 90% CI over ``--seeds``), from a run
+    whose warm-up spans it, so that no gradient step is taken (observation statistics are gathered as in training)."""
+    from ecjax.deep import ddpg
+    from ecjax.sweeps import sweep
+
+    steps, every = env_schedule(a, env)
+    cfg = ddpg.ddpg_config(env, sigma=0.0, backend=a.backend or control.default_backend(env), num_steps=every,
+                           eval_every=every, learning_starts=every, buffer_size=min(a.buffer_size, every),
+                           eval_envs=DEFAULTS[env][2], eval_steps=1_000, max_episode_steps=1_000)
+    res = sweep(ddpg.train, cfg, None, seeds=a.seeds, devices=a.devices)
+    scores = np.asarray(res.metrics["test_return"])[:, -1]
+    return {"test_return": ci90(scores), "runs": scores.tolist(), "warmup_steps": every}
+
+
 def main(argv=None) -> Path:
     a = parse_args(argv)
     t0 = time.perf_counter()
     root = Path(a.out) / a.name
+    if a.untrained_only:
+        from ecjax.sweeps.store import provenance
+
+        record = {e: untrained(a, e) for e in a.envs}
+        save_json({"untrained": record, "seeds": a.seeds, **provenance()}, root / "untrained.json")
+        print({e: r["test_return"] for e, r in record.items()})
+        return root
     if a.parallel and len(a.envs) > 1:
         # Longest first, so the two cores finish together as nearly as the split allows.
         ctx = mp.get_context("spawn")
