@@ -73,8 +73,8 @@ def parse_args(argv=None):
     p.add_argument("--buffer-size", type=int, default=100_000)
     p.add_argument("--final-points", type=int, default=3, help="evaluations averaged for the final score")
     p.add_argument("--parallel", action=argparse.BooleanOptionalAction, default=(os.cpu_count() or 1) >= 2)
-    p.add_argument("--devices", default=None, help="shard each sweep's agents over local devices ('all' or a count); "
-                   "on a CPU set XLA_FLAGS=--xla_force_host_platform_device_count=N first")
+    p.add_argument("--devices", default=None, help="shard each sweep's agents over local devices ('all' or a count; "
+                   "the script makes one CPU device per core of its affinity mask)")
     p.add_argument("--untrained-only", action="store_true",
                    help="only the untrained baseline: each env's initial actor tested, -> OUT/NAME/untrained.json")
     add_output_arguments(p, "mujoco_ddpg")
@@ -120,6 +120,15 @@ def _pin(index: int) -> None:
     os.sched_setaffinity(0, {cpus[index % len(cpus)]})
 
 
+def study_config(a, env: str, steps: int, every: int, **kw):
+    """The study's σ-DDPG config for ``env``: ``steps`` env steps tested every ``every``, fresh 1,000-step episodes."""
+    from ecjax.deep import ddpg
+
+    return ddpg.ddpg_config(env, backend=a.backend or control.default_backend(env), num_steps=steps, eval_every=every,
+                            buffer_size=min(a.buffer_size, steps), eval_envs=DEFAULTS[env][2], eval_steps=1_000,
+                            max_episode_steps=1_000, **kw)
+
+
 def run_env(a, env: str) -> dict:
     """One sweep call on one env; saves its folder and returns its summary (with the curves' bands)."""
     from ecjax.deep import ddpg
@@ -129,9 +138,7 @@ def run_env(a, env: str) -> dict:
     steps, every = env_schedule(a, env)
     sigmas = a.sigmas if env in a.grid_envs else [TABLE_SIGMA]
     backend = a.backend or control.default_backend(env)
-    cfg = ddpg.ddpg_config(env, sigma=sigmas[0], backend=backend, num_steps=steps, eval_every=every,
-                           buffer_size=min(a.buffer_size, steps), eval_envs=DEFAULTS[env][2], eval_steps=1_000,
-                           max_episode_steps=1_000, test_sigmas=[f * sigmas[0] for f in TEST_FRACTIONS])
+    cfg = study_config(a, env, steps, every, sigma=sigmas[0], test_sigmas=[f * sigmas[0] for f in TEST_FRACTIONS])
     g = grid(zipped(sigma=sigmas, test_sigmas=[[f * s for f in TEST_FRACTIONS] for s in sigmas]), criterion=[0, 1, 2])
     x = np.arange(every, steps + 1, every)
     curve_keys = ("train_return", "test_return", "test_return_sigma", "critic_loss", "actor_loss", "q_mean",
@@ -149,8 +156,6 @@ def run_env(a, env: str) -> dict:
          extra={"experiment": "mujoco_ddpg", "env": env, "backend": backend, "final": final, "env_wall_s": wall,
                 "agent_steps_per_s": rate, "final_points": a.final_points})
     shutil.rmtree(resume, ignore_errors=True)  # the folder is whole: its chunks are no longer needed
-    if resume.parent.is_dir() and not any(resume.parent.iterdir()):
-        resume.parent.rmdir()
     return {"env": env, "backend": backend, "steps": steps, "eval_every": every, "agents": len(res), "sigmas": sigmas,
             "final": final, "bands": bands, "x": x.tolist(), "timing": res.timing, "agent_steps_per_s": rate,
             "wall_s": wall}
@@ -220,10 +225,8 @@ def untrained(a, env: str) -> dict:
     from ecjax.deep import ddpg
     from ecjax.sweeps import sweep
 
-    steps, every = env_schedule(a, env)
-    cfg = ddpg.ddpg_config(env, sigma=0.0, backend=a.backend or control.default_backend(env), num_steps=every,
-                           eval_every=every, learning_starts=every, buffer_size=min(a.buffer_size, every),
-                           eval_envs=DEFAULTS[env][2], eval_steps=1_000, max_episode_steps=1_000)
+    _, every = env_schedule(a, env)
+    cfg = study_config(a, env, every, every, sigma=0.0, learning_starts=every)
     res = sweep(ddpg.train, cfg, None, seeds=a.seeds, devices=a.devices)
     scores = np.asarray(res.metrics["test_return"])[:, -1]
     return {"test_return": ci90(scores), "runs": scores.tolist(), "warmup_steps": every}

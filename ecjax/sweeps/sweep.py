@@ -257,10 +257,8 @@ def sweep(
       devices: shard the agent axis over several devices, one jit (``shard_map``: each device
         runs its block of agents as one device would).  ``"all"`` (default): every local device;
         ``None``: the default device alone; an int: that many local devices; or a list of devices.
-        On a CPU, :func:`ecjax.host.use_all_cores` (called before any JAX operation; the ``ecjax``
-        command and ``experiments/`` call it) makes one host device per core, and a sweep on fewer
-        devices than cores warns once (:class:`ecjax.host.CoresWarning`).  Each device's block holds
-        at least two agents.  After
+        On a CPU, :func:`ecjax.host.use_all_cores` makes one device per core (fewer warn once,
+        :class:`ecjax.host.CoresWarning`).  Each device's block holds at least two agents.  After
         ``jax.distributed.initialize`` (several processes or hosts), ``None`` and ``"all"`` mean every
         device of every process (:mod:`ecjax.sweeps.distributed`).
       memory_budget: bytes the sweep may use (an int, or ``"8GiB"``, ``"500MB"``); default half the
