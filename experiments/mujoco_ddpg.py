@@ -8,7 +8,8 @@ smaller noise σ' = σ/4, σ/2, 3σ/4 (the no-improvement proposition: lowering 
 
 Settings: the paper's DDPG setup (64-64 actor and critic with layer norm, Adam 1e-4 / 1e-3, critic
 L2 1e-2, batch 64, τ 0.01, γ 0.99, observations normalised and clipped to ±5, one update per env
-step after 1,000 steps, Gaussian noise, D1 = D2 = 10 for Expected), a 100,000-transition buffer
+step after 1,000 steps (``--schedule reference``: the reference code's 50 updates after every 100 env steps),
+Gaussian noise, D1 = D2 = 10 for Expected), a 100,000-transition buffer
 (the paper: 1e6), episodes cut at 1,000 steps and bootstrapped through the cut (the paper's code
 treated the cut as a terminal).  Brax's ``spring`` backend (``--backend mjx`` for MuJoCo's own).
 
@@ -18,15 +19,18 @@ in its own process pinned to its own core: these small networks run faster on on
 two processes' worth of work on two shared cores.
 
 Writes ``results/mujoco_ddpg/<env>/`` (table, metadata, figure) and ``results/mujoco_ddpg/{summary.json,
-figure.png, tradeoff.png}``.
+figure.png, tradeoff_<env>.png}`` (one per env swept over σ).
 
     python experiments/mujoco_ddpg.py                    # about 45 minutes on 2 cores
     python experiments/mujoco_ddpg.py --envs inverted_pendulum --steps 8000 --sigmas 0 0.2 --seeds 2 --name mujoco_smoke
+    python experiments/mujoco_ddpg.py --envs hopper --criteria ddpg --seeds 3 --steps 50000 --backend spring \
+        --schedule reference --name mujoco_check/spring      # a learning check: DDPG alone on one backend
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import time
@@ -58,6 +62,8 @@ DEFAULTS = {"inverted_pendulum": (30_000, 3_000, 4), "halfcheetah": (150_000, 10
             "humanoid": (100_000, 10_000, 2)}
 TEST_FRACTIONS = (0.25, 0.5, 0.75)  # σ' / σ
 TABLE_SIGMA = 0.2
+# Updates: ecjax's default (one gradient step per env step) or the reference code's (50 after every 100 env steps).
+SCHEDULES = {"step": {"train_every": 1, "updates_per_train": 1}, "reference": {"train_every": 100, "updates_per_train": 50}}
 
 
 def parse_args(argv=None):
@@ -66,6 +72,10 @@ def parse_args(argv=None):
     p.add_argument("--grid-envs", nargs="*", default=["inverted_pendulum"], help="envs swept over --sigmas")
     p.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
     p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--criteria", nargs="+", default=list(crit.NAMES),
+                   help=f"criteria swept, of {list(crit.NAMES)} or their aliases (ddpg = standard)")
+    p.add_argument("--schedule", choices=list(SCHEDULES), default="step",
+                   help="gradient steps: 'step' one per env step (ecjax's default), 'reference' 50 after every 100")
     p.add_argument("--steps", type=int, default=None, help="env steps per agent (default: per env, see DEFAULTS)")
     p.add_argument("--eval-every", type=int, default=None)
     p.add_argument("--backend", default=None, help=f"one of {list(control.BACKENDS)} (default: per env, "
@@ -88,6 +98,10 @@ def parse_args(argv=None):
         p.error(f"argument --sigmas must be >= 0; got {a.sigmas}")
     if any(e in a.grid_envs for e in a.envs) and TABLE_SIGMA not in a.sigmas:
         p.error(f"argument --sigmas must include the table's σ = {TABLE_SIGMA}")
+    try:
+        a.criteria = sorted({crit.criterion_index(c) for c in a.criteria})
+    except ValueError as e:
+        p.error(f"argument --criteria: {e}")
     if a.seeds < 2:
         p.error(f"argument --seeds must be >= 2 (confidence intervals); got {a.seeds}")
     for e in a.envs:
@@ -96,6 +110,8 @@ def parse_args(argv=None):
             p.error(f"arguments --steps and --eval-every: --eval-every must divide --steps; got {steps}, {every} for {e}")
         if not 1 <= a.final_points <= steps // every:
             p.error(f"argument --final-points must lie in [1, steps / eval_every]; got {a.final_points} for {e}")
+        if a.schedule == "reference" and every % SCHEDULES["reference"]["train_every"]:
+            p.error(f"argument --eval-every must be a multiple of 100 under --schedule reference; got {every} for {e}")
         if a.buffer_size < 64:
             p.error(f"argument --buffer-size must be >= the batch (64); got {a.buffer_size}")
     if a.devices is not None and a.devices != "all":
@@ -126,7 +142,7 @@ def study_config(a, env: str, steps: int, every: int, **kw):
 
     return ddpg.ddpg_config(env, backend=a.backend or control.default_backend(env), num_steps=steps, eval_every=every,
                             buffer_size=min(a.buffer_size, steps), eval_envs=DEFAULTS[env][2], eval_steps=1_000,
-                            max_episode_steps=1_000, **kw)
+                            max_episode_steps=1_000, **SCHEDULES[a.schedule], **kw)
 
 
 def run_env(a, env: str) -> dict:
@@ -139,7 +155,7 @@ def run_env(a, env: str) -> dict:
     sigmas = a.sigmas if env in a.grid_envs else [TABLE_SIGMA]
     backend = a.backend or control.default_backend(env)
     cfg = study_config(a, env, steps, every, sigma=sigmas[0], test_sigmas=[f * sigmas[0] for f in TEST_FRACTIONS])
-    g = grid(zipped(sigma=sigmas, test_sigmas=[[f * s for f in TEST_FRACTIONS] for s in sigmas]), criterion=[0, 1, 2])
+    g = grid(zipped(sigma=sigmas, test_sigmas=[[f * s for f in TEST_FRACTIONS] for s in sigmas]), criterion=a.criteria)
     x = np.arange(every, steps + 1, every)
     curve_keys = ("train_return", "test_return", "test_return_sigma", "critic_loss", "actor_loss", "q_mean",
                   "episodes_terminated", "episodes_truncated", "test_episodes", "first_bad_step")
@@ -149,14 +165,15 @@ def run_env(a, env: str) -> dict:
     rate = len(res) * steps / res.timing["run_s"]
     print(f"{env} ({backend}): {len(res)} agents × {steps} steps: compile {res.timing['compile_s']:.0f}s, run "
           f"{res.timing['run_s']:.0f}s ({rate:.0f} agent-steps/s)", flush=True)
-    final, bands = summarize(res.to_frame(), sigmas, a.final_points)
+    final, bands = summarize(res.to_frame(), sigmas, a.criteria, a.final_points)
     fig = env_figure(env, res)
     wall = time.perf_counter() - t0
     save(res, env, config=cfg, root=Path(a.out) / a.name, figure=fig, overwrite=True,
          extra={"experiment": "mujoco_ddpg", "env": env, "backend": backend, "final": final, "env_wall_s": wall,
-                "agent_steps_per_s": rate, "final_points": a.final_points})
+                "agent_steps_per_s": rate, "final_points": a.final_points, "schedule": a.schedule})
     shutil.rmtree(resume, ignore_errors=True)  # the folder is whole: its chunks are no longer needed
     return {"env": env, "backend": backend, "steps": steps, "eval_every": every, "agents": len(res), "sigmas": sigmas,
+            "criteria": a.criteria, "schedule": a.schedule,
             "final": final, "bands": bands, "x": x.tolist(), "timing": res.timing, "agent_steps_per_s": rate,
             "wall_s": wall}
 
@@ -168,11 +185,13 @@ def load_env(root: Path, env: str, final_points: int) -> dict:
     table, meta = load_table(root / env)
     sigmas = sorted({float(np.float32(v)) for v in table["sigma"]})
     sigmas = [round(v, 6) for v in sigmas]
-    final, bands = summarize(table, sigmas, meta.get("final_points", final_points))
+    criteria = sorted({int(c) for c in _criterion(table)})
+    final, bands = summarize(table, sigmas, criteria, meta.get("final_points", final_points))
     x = np.asarray(meta["step_axes"]["test_return"])
     # (runs saved before the backend was recorded used the default, spring)
     return {"env": env, "backend": meta.get("backend", control.DEFAULT_BACKEND),
             "steps": int(x[-1]), "eval_every": int(x[0]), "agents": int(meta["rows"]), "sigmas": sigmas,
+            "criteria": criteria, "schedule": meta.get("schedule", "step"),
             "final": final, "bands": bands, "x": x.tolist(), "timing": meta["timing"],
             "agent_steps_per_s": meta.get("agent_steps_per_s"), "git": meta.get("git"), "loaded_from_disk": True}
 
@@ -188,11 +207,12 @@ def _rows(frame, key, sigma, c):
     return np.stack([np.asarray(v.tolist() if hasattr(v, "tolist") else v, np.float64) for v in frame[key][m]])
 
 
-def summarize(frame, sigmas, k: int):
-    """Final scores (mean ± 90% CI over seeds of the last ``k`` evaluations) and learning-curve bands."""
+def summarize(frame, sigmas, criteria, k: int):
+    """Final scores (mean ± 90% CI over seeds of the last ``k`` evaluations) and learning-curve bands, per σ and
+    criterion index in ``criteria``."""
     final, bands = {}, {}
     for s in sigmas:
-        for c in (0, 1, 2):
+        for c in criteria:
             train, test, low = (_rows(frame, key, s, c) for key in ("train_return", "test_return", "test_return_sigma"))
             final[f"sigma={s:g}/{crit.NAMES[c]}"] = {
                 "train": ci90(np.nanmean(train[:, -k:], 1)),
@@ -239,8 +259,12 @@ def main(argv=None) -> Path:
     if a.untrained_only:
         from ecjax.sweeps.store import provenance
 
-        record = {e: untrained(a, e) for e in a.envs}
-        save_json({"untrained": record, "seeds": a.seeds, **provenance()}, root / "untrained.json")
+        record = {e: {**untrained(a, e), "seeds": a.seeds, "backend": a.backend or control.default_backend(e),
+                      "provenance": provenance()} for e in a.envs}
+        path = root / "untrained.json"
+        if path.exists():  # other envs' baselines, measured earlier into the same folder, are kept
+            record = {**json.loads(path.read_text())["untrained"], **record}
+        save_json({"untrained": record, "seeds": a.seeds, **provenance()}, path)
         print({e: r["test_return"] for e, r in record.items()})
         return root
     if a.parallel and len(a.envs) > 1:
@@ -262,7 +286,7 @@ def main(argv=None) -> Path:
     figure(by_env, root)
     for e in a.envs:
         if e in a.grid_envs and len(by_env[e]["sigmas"]) > 1:
-            tradeoff_figure(by_env[e], root / "tradeoff.png")
+            tradeoff_figure(by_env[e], root / f"tradeoff_{e}.png")
     print_table(by_env)
     print(f"results written to {root}/ in {summary['script_wall_s']:.0f}s")
     return root
@@ -301,7 +325,7 @@ def tradeoff_figure(r: dict, path: Path) -> None:
     """Final train and test return against σ, per criterion; and test with σ' < σ."""
     sig = np.asarray(r["sigmas"])
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
-    for c in (0, 1, 2):
+    for c in r["criteria"]:
         f = [r["final"][f"sigma={s:g}/{crit.NAMES[c]}"] for s in sig]
         for ax, key, ls in ((axes[0], "train", "--"), (axes[0], "test", "-")):
             m, h = np.array([e[key][0] for e in f]), np.nan_to_num(np.array([e[key][1] for e in f]))
@@ -327,7 +351,7 @@ def print_table(by_env: dict) -> None:
         print(f"\n{part} return at σ = {TABLE_SIGMA} (mean ± 90% CI over seeds, last evaluations)")
         for env, r in by_env.items():
             cells = [f"{r['final'][f'sigma={TABLE_SIGMA:g}/{n}'][part][0]:8.1f} ± {r['final'][f'sigma={TABLE_SIGMA:g}/{n}'][part][1]:6.1f}"
-                     for n in crit.NAMES]
+                     for n in (crit.NAMES[c] for c in r["criteria"])]
             print(f"  {env:18s} " + " | ".join(cells))
 
 

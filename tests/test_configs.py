@@ -186,7 +186,7 @@ def test_set_of_an_unknown_key_lists_the_valid_ones_in_one_line(capsys, tmp_path
     assert cli.main(["sweep", "ddqn", "--set", "env=CartPole-v1", "--set", "bogus=1", "--out", str(tmp_path),
                      "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "no key(s) ['bogus']" in err and "valid keys: alpha, batch_size" in err
+    assert err.count("\n") == 1 and "no key(s) ['bogus']" in err and "valid keys: alpha, alpha_budget" in err and "batch_size" in err
     assert not any(tmp_path.iterdir())
 
 

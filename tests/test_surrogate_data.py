@@ -68,7 +68,9 @@ def test_ddqn_and_expected_do_not_depend_on_what_surrogate_stores_and_surrogate_
     for c in ("standard", "expected", "surrogate"):
         runs = [f(small_ddqn(alpha=0.1, criterion=c, eps_anneal_steps=1_000, surrogate_stores=s), jax.random.key(4))
                 for s in ("behaviour", "greedy")]
-        same = all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(runs[0]), jax.tree.leaves(runs[1])))
+        # (equal_nan: the fixed rule's alpha_price is NaN throughout)
+        same = all(np.array_equal(x, y, equal_nan=x.dtype.kind == "f")
+                   for x, y in zip(jax.tree.leaves(runs[0]), jax.tree.leaves(runs[1])))
         assert same == (c != "surrogate"), c
 
 

@@ -19,6 +19,14 @@ target uses: ``"final"`` (the constant α, as the paper's code does) or
 The paper's theory is for a fixed α.  While ε_t > α, Surrogate's ``a_chosen`` is the
 agent's own ε'_t-greedy behaviour (:func:`explore`), so that what it stores is always data of
 M_α; ``surrogate_stores="greedy"`` stores argmax q instead, as the paper's code does.
+
+Beyond the paper, ε may depend on the state (``alpha_rule="levelled"``): ε(s) = clip(c / L̂(s),
+floor, α_max) with L̂(s) = max_a q(s, a; θ) - Σ_a π0(a) q(s, a; θ), the tabular learner's levelled
+rule (:func:`ecjax.dp.state_alpha.level_alpha`) on the online network's gaps.  Its price c makes the
+mean of α(s) over the states the agent visits equal ``alpha_budget``: set at the first update from the
+batch's next states (:func:`first_price`), then moved at every visited state by stochastic
+approximation, log c += η (budget - α(s_t)) / budget (:func:`reprice`; the spend grows with c, so
+the price settles where the visits spend the budget, and follows L̂ as the network learns).
 """
 
 from __future__ import annotations
@@ -37,11 +45,14 @@ from ecjax import criterion as crit
 from ecjax.deep import health, replay
 from ecjax.sweeps import agents, fields, metrics, progress
 from ecjax.deep.networks import q_network
+from ecjax.dp import state_alpha as sa
 from ecjax.envs import gym
 
 
 _F32, _I32 = "float32", "int32"
 P = fields.param
+ALPHA_RULES = ("fixed", "levelled")
+RULE_LEAVES = ("alpha_budget", "alpha_floor", "alpha_max", "alpha_rate")
 
 
 @fields.config
@@ -102,6 +113,17 @@ class DDQNConfig:
                        "observations (MinAtar, T-Cliff), else 'float32'", static=True,
                        check=fields.one_of(("float32", "uint8")))
     loss: str = P("huber", "the TD loss, 'huber' (δ = 1) or 'mse'", static=True, check=fields.one_of(("huber", "mse")))
+    alpha_rule: str = P("fixed", "the exploration map: 'fixed' (ε = alpha in every state) or 'levelled' (ε(s) = "
+                        "clip(c / L̂(s), alpha_floor, alpha_max), L̂(s) = max q - Σ π0 q of the online network, "
+                        "c such that the visited states spend alpha_budget; alpha until the first update)",
+                        static=True, check=fields.one_of(ALPHA_RULES))
+    alpha_budget: jax.Array = P(0.1, "the levelled rule's budget: the mean of α(s) over the visited states",
+                                dtype=_F32, check=fields.within(0.0, 1.0, lo_open=True))
+    alpha_floor: jax.Array = P(0.01, "the levelled rule's floor: every state keeps ε(s) >= it", dtype=_F32,
+                               check=fields.within(0.0, 1.0))
+    alpha_max: jax.Array = P(1.0, "the levelled rule's ceiling", dtype=_F32, check=fields.within(0.0, 1.0))
+    alpha_rate: jax.Array = P(0.01, "η: at each visited state the price moves as log c += η (alpha_budget - "
+                              "α(s_t)) / alpha_budget", dtype=_F32, check=fields.within(0.0, 1.0, lo_open=True))
 
     @property
     def num_actions(self) -> int:
@@ -109,9 +131,12 @@ class DDQNConfig:
 
     def unused(self) -> dict[str, str]:
         """Leaves that the other settings leave unused (a sweep refuses axes over them)."""
+        out = {}
         if _checks.is_concrete(self.eps_anneal_steps) and np.all(np.asarray(self.eps_anneal_steps) == 0):
-            return {"eps_start": "eps_anneal_steps is 0 (ε = α from the start)"}
-        return {}
+            out["eps_start"] = "eps_anneal_steps is 0 (ε = α from the start)"
+        if self.alpha_rule == "fixed":
+            out.update({k: "alpha_rule is 'fixed' (ε = alpha in every state)" for k in RULE_LEAVES})
+        return out
 
     def check(self) -> None:
         """Refuses bad values before anything is compiled: each field's declared check, then the ones
@@ -126,6 +151,14 @@ class DDQNConfig:
             raise ValueError(f"argument 'pi0' must be a distribution over the game's {A} actions, shape ({A},); "
                              f"got shape {np.shape(self.pi0)}")
         _checks.check_distribution("pi0", self.pi0)
+        if _checks.is_concrete(self.alpha_floor, self.alpha_budget, self.alpha_max) and not (
+                np.all(self.alpha_floor <= self.alpha_budget) and np.all(self.alpha_budget <= self.alpha_max)):
+            raise ValueError("arguments 'alpha_floor' <= 'alpha_budget' <= 'alpha_max' must hold (the levelled rule "
+                             f"spends the budget between them); got {self.alpha_floor}, {self.alpha_budget}, "
+                             f"{self.alpha_max}")
+        if self.alpha_rule == "levelled" and self.target_alpha != "final":
+            raise ValueError("argument 'target_alpha' must be 'final' under alpha_rule='levelled' (Expected's "
+                             "target uses ε(s') of the current map); got 'current'")
         replay.check_schedule(self)
         network(self)
 
@@ -174,15 +207,54 @@ class TrainState:
     env_state: Any            # [E] gymnax states
     obs: jax.Array            # [E, *obs]
     ep_return: jax.Array      # [E] undiscounted score of the episode in progress
+    price: jax.Array          # [] the levelled rule's c (NaN until the first update, and under the fixed rule)
 
 
-def epsilon(cfg: DDQNConfig, t) -> jax.Array:
-    """ε after ``t`` env steps: linear from ``eps_start`` to α over ``eps_anneal_steps``, then α."""
+def epsilon(cfg: DDQNConfig, t, alpha=None) -> jax.Array:
+    """ε after ``t`` env steps: linear from ``eps_start`` to α over ``eps_anneal_steps``, then α.
+
+    ``alpha`` (default ``cfg.alpha``) may be the state map of :func:`state_alpha`, ``[...]``; ε has its shape."""
+    alpha = cfg.alpha if alpha is None else alpha
     frac = jnp.clip(jnp.asarray(t, jnp.float32) / jnp.maximum(cfg.eps_anneal_steps, 1.0), 0.0, 1.0)
-    return jnp.where(cfg.eps_anneal_steps > 0, cfg.eps_start + frac * (cfg.alpha - cfg.eps_start), cfg.alpha)
+    return jnp.where(cfg.eps_anneal_steps > 0, cfg.eps_start + frac * (alpha - cfg.eps_start), alpha)
 
 
-def explore(cfg: DDQNConfig, key, q, eps):
+def gap(cfg: DDQNConfig, q) -> jax.Array:
+    """``L̂(s) = max_a q(s, a) - Σ_a π0(a) q(s, a) >= 0``, ``q [..., A]`` -> ``[...]``: what an
+    exploratory step is estimated to cost at s."""
+    return jnp.maximum(jnp.max(q, axis=-1) - crit.policy_average(cfg.pi0, q), 0.0)
+
+
+def state_alpha(cfg: DDQNConfig, q, price) -> jax.Array:
+    """The exploration α(s) of M_α at the states of ``q [..., A]``: ``cfg.alpha`` under the fixed rule;
+    under the levelled rule clip(price / L̂(s), alpha_floor, alpha_max) (``[...]``), ``cfg.alpha`` while
+    the price is unset (NaN, before the first update)."""
+    if cfg.alpha_rule == "fixed":
+        return cfg.alpha
+    price = jnp.full((), jnp.nan, jnp.float32) if price is None else price
+    level = sa.level_alpha(gap(cfg, q), price, cfg.alpha_floor, cfg.alpha_max)
+    return jnp.where(jnp.isnan(price), cfg.alpha, level)
+
+
+def first_price(cfg: DDQNConfig, q) -> jax.Array:
+    """The levelled rule's first price, ``[]``: the one at which the states of ``q [batch, A]`` (the first
+    update's next states, the online network's values) spend ``alpha_budget``, each weighted alike
+    (:func:`ecjax.dp.state_alpha.level_price`)."""
+    L = gap(cfg, q)
+    c = sa.level_price(L, jnp.full(L.shape, 1.0 / L.shape[0], L.dtype), cfg.alpha_budget, cfg.alpha_floor,
+                       cfg.alpha_max, iterations=40)
+    # 0 (the floor and states with L̂ = 0 alone overspend) would stay 0 under reprice's multiplicative steps
+    return jnp.maximum(c, 1e-6 * jnp.mean(L) + 1e-30)
+
+
+def reprice(cfg: DDQNConfig, price, alpha) -> jax.Array:
+    """The price after visiting states that the map gave ``alpha [E]``: log c += η (budget - mean α) / budget
+    (a Robbins-Monro step towards the c whose visits spend the budget); unchanged while unset."""
+    step = cfg.alpha_rate * (cfg.alpha_budget - jnp.mean(alpha)) / cfg.alpha_budget
+    return price * jnp.exp(step)
+
+
+def explore(cfg: DDQNConfig, key, q, eps, alpha=None):
     """The two-stage exploration, ``q [..., A]``: returns ``(a_greedy, a_behave, a_env)``.
 
     ``a_greedy = argmax q``; ``a_env``, the executed action, is ε-greedy towards π0.  It is read as
@@ -191,6 +263,7 @@ def explore(cfg: DDQNConfig, key, q, eps):
     draw with probability α; ``(1 - ε')(1 - α) = 1 - ε``, so ``a_env`` has the ε-greedy law.  ``a_env``
     is drawn from one coin as plain ε-greedy would be, and ``a_behave`` from its law given ``a_env``
     (another key), so the executed actions do not depend on whether anything reads ``a_behave``.
+    ``alpha`` is M_α's exploration (default ``cfg.alpha``; a state map ``[...]`` under the levelled rule).
     """
     k_x, k_pi0, k_behave = jax.random.split(key, 3)
     # a_chosen <- argmax_a q(s_t, a | θ)
@@ -199,10 +272,10 @@ def explore(cfg: DDQNConfig, key, q, eps):
     X = jax.random.uniform(k_x, a_greedy.shape) < 1.0 - eps
     a_pi0 = jax.random.categorical(k_pi0, jnp.log(cfg.pi0), shape=a_greedy.shape)
     a_env = jnp.where(X, a_greedy, a_pi0)
-    return a_greedy, behaviour(cfg, k_behave, a_greedy, a_env, X, eps), a_env
+    return a_greedy, behaviour(cfg, k_behave, a_greedy, a_env, X, eps, alpha), a_env
 
 
-def behaviour(cfg: DDQNConfig, key, a_greedy, a_env, kept, eps):
+def behaviour(cfg: DDQNConfig, key, a_greedy, a_env, kept, eps, alpha=None):
     """The agent's own ε'-greedy action given the executed one (see :func:`explore`).
 
     Where the greedy action was kept, it is the behaviour too.  Where a π0 draw was executed, the
@@ -211,7 +284,7 @@ def behaviour(cfg: DDQNConfig, key, a_greedy, a_env, kept, eps):
     """
     k_u, k_pi0 = jax.random.split(key)
     eps = jnp.asarray(eps, jnp.float32)
-    alpha = jnp.minimum(cfg.alpha, eps)
+    alpha = jnp.minimum(cfg.alpha if alpha is None else alpha, eps)
     eps_b = jnp.where(alpha < 1.0, (eps - alpha) / jnp.maximum(1.0 - alpha, 1e-12), 0.0)
     p_self = jnp.where(eps > 0, (eps - alpha) / jnp.maximum(eps, 1e-12), 0.0)  # P(behaviour drew a_env | a π0 draw ran)
     u = jax.random.uniform(k_u, a_env.shape)
@@ -231,8 +304,10 @@ def _env_step(cfg: DDQNConfig, key, env_state, action):
 def act(cfg: DDQNConfig, net, ts: TrainState, key, t):
     """One acting step of all ``num_envs`` envs; stores the transitions. Returns ``(ts, episode stats)``."""
     k_explore, k_env = jax.random.split(key)
-    eps = epsilon(cfg, t)
-    a_greedy, a_behave, a_env = explore(cfg, k_explore, net.apply(ts.params, ts.obs), eps)
+    q = net.apply(ts.params, ts.obs)
+    alpha = state_alpha(cfg, q, ts.price)
+    eps = epsilon(cfg, t, alpha)
+    a_greedy, a_behave, a_env = explore(cfg, k_explore, q, eps, alpha)
     # Surrogate's a_chosen: the agent's own behaviour (the data of M_α at every ε_t), or the greedy action
     a_chosen = a_behave if cfg.surrogate_stores == "behaviour" else a_greedy
     # r_t, s_{t+1} <- ACT(a_env)
@@ -249,14 +324,18 @@ def act(cfg: DDQNConfig, net, ts: TrainState, key, t):
     stats = {
         "return_sum": jnp.sum(jnp.where(done, score, 0.0)), "episodes": jnp.sum(done),
         "terminated": jnp.sum(terminated), "truncated": jnp.sum(truncated & ~terminated),
-        "stored_differs": jnp.sum(stored != a_env),
+        "stored_differs": jnp.sum(stored != a_env), "explore_sum": jnp.sum(jnp.broadcast_to(eps, r.shape)),
     }
+    if cfg.alpha_rule == "levelled":
+        ts = ts.replace(price=reprice(cfg, ts.price, alpha))
     ts = ts.replace(buffer=buffer, env_state=env_state, obs=obs, ep_return=jnp.where(done, 0.0, score))
     return ts, stats
 
 
-def td_targets(cfg: DDQNConfig, net, params, target_params, batch) -> jax.Array:
-    """``y_i = r_i + γ(1 - terminated_i) v_i``, ``v_i`` the criterion's next-state value. ``[batch]``."""
+def td_targets(cfg: DDQNConfig, net, params, target_params, batch, price=None) -> jax.Array:
+    """``y_i = r_i + γ(1 - terminated_i) v_i``, ``v_i`` the criterion's next-state value. ``[batch]``.
+
+    ``price``: the levelled rule's (Expected's α is then α(s'_i) of that map, :func:`state_alpha`)."""
     q_next_online = net.apply(params, batch["next_obs"])          # q(s'_i, · | θ)
     q_next_target = net.apply(target_params, batch["next_obs"])   # q(s'_i, · | θ⁻)
     # a_i <- argmax_a q(s'_i, a | θ)
@@ -265,7 +344,10 @@ def td_targets(cfg: DDQNConfig, net, params, target_params, batch) -> jax.Array:
     v_greedy = jnp.take_along_axis(q_next_target, a_next[:, None], axis=-1)[:, 0]
     # v^{π0}(s'_i | θ⁻) = Σ_a π0(a) q(s'_i, a | θ⁻)
     v_explore = crit.policy_average(cfg.pi0, q_next_target)
-    alpha = cfg.alpha if cfg.target_alpha == "final" else batch["eps"]
+    if cfg.alpha_rule == "levelled":
+        alpha = state_alpha(cfg, q_next_online, price)            # α(s'_i) of the current map
+    else:
+        alpha = cfg.alpha if cfg.target_alpha == "final" else batch["eps"]
     # v_i <- (1-α) q(s'_i, a_i | θ⁻) + α v^{π0}(s'_i | θ⁻)   (Expected);   q(s'_i, a_i | θ⁻)   (DDQN, Surrogate)
     v = crit.bootstrap(cfg.criterion, v_greedy, v_explore, alpha)
     # y_i <- r_i + γ v_i ; termination stops the bootstrap, a time limit does not
@@ -294,10 +376,14 @@ def optimizer(cfg: DDQNConfig) -> optax.GradientTransformation:
 
 
 def update(cfg: DDQNConfig, net, ts: TrainState, key, t):
-    """Samples a batch, takes one gradient step, and syncs θ⁻ ← θ when ``t`` crosses a target period."""
+    """Samples a batch, takes one gradient step, and syncs θ⁻ ← θ when ``t`` crosses a target period
+    (and sets the levelled rule's first price, from the batch's next states)."""
     batch = replay.sample(ts.buffer, key, cfg.batch_size)
+    c = ts.price
+    if cfg.alpha_rule == "levelled":
+        c = jnp.where(jnp.isnan(c), first_price(cfg, net.apply(ts.params, batch["next_obs"])), c)
     # The targets first, outside the gradient: nothing of them is differentiated or traced twice.
-    y = td_targets(cfg, net, ts.params, ts.target_params, batch)
+    y = td_targets(cfg, net, ts.params, ts.target_params, batch, c)
     (loss, q_mean), grads = jax.value_and_grad(lambda p: loss_fn(cfg, net, p, ts.target_params, batch, y),
                                                has_aux=True)(ts.params)
     updates, opt_state = optimizer(cfg).update(grads, ts.opt_state, ts.params)
@@ -305,7 +391,7 @@ def update(cfg: DDQNConfig, net, ts: TrainState, key, t):
     unit = cfg.train_every * cfg.num_envs
     sync = (t // cfg.target_period) != ((t - unit) // cfg.target_period)
     target = jax.tree.map(lambda p, q: jnp.where(sync, p, q), params, ts.target_params)
-    return ts.replace(params=params, target_params=target, opt_state=opt_state), (loss, q_mean)
+    return ts.replace(params=params, target_params=target, opt_state=opt_state, price=c), (loss, q_mean)
 
 
 def evaluate(cfg: DDQNConfig, net, params, key) -> dict[str, jax.Array]:
@@ -345,7 +431,7 @@ def init(cfg: DDQNConfig, net, key) -> TrainState:
                "next_obs": obs_store, "terminated": jnp.zeros((), bool), "eps": jnp.zeros((), jnp.float32)}
     return TrainState(params=params, target_params=params, opt_state=optimizer(cfg).init(params),
                       buffer=replay.init(example, cfg.buffer_size), env_state=env_state, obs=obs,
-                      ep_return=jnp.zeros(cfg.num_envs, jnp.float32))
+                      ep_return=jnp.zeros(cfg.num_envs, jnp.float32), price=jnp.full((), jnp.nan, jnp.float32))
 
 
 def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
@@ -358,7 +444,9 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     learning starts), ``episodes_terminated`` and ``episodes_truncated`` (training episodes ended by
     the game and by the time limit), ``stored_differs`` (the fraction of the block's stored transitions
     whose executed action is not the stored one: 0 for DDQN and Expected, α(1 - π0(stored)) in
-    expectation for Surrogate), ``test_episodes [T/N, 1+B]``, ``steps [T/N]`` and ``first_bad_step
+    expectation for Surrogate), ``explore_rate`` (the block's mean ε over its acting steps: the
+    exploration spent), ``alpha_price`` (the levelled rule's c at the block's end; NaN under the fixed
+    rule), ``test_episodes [T/N, 1+B]``, ``steps [T/N]`` and ``first_bad_step
     [T/N]`` (-1, or the first env step whose loss, or the block's final parameters, were non-finite);
     and two scalars, ``diverged`` and ``diverged_step`` (:mod:`ecjax.deep.health`).
     """
@@ -407,6 +495,8 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
             "episodes_terminated": jnp.sum(s["terminated"]),
             "episodes_truncated": jnp.sum(s["truncated"]),
             "stored_differs": jnp.sum(s["stored_differs"]) / cfg.eval_every,
+            "explore_rate": jnp.sum(s["explore_sum"]) / cfg.eval_every,
+            "alpha_price": ts.price,
             "steps": (b + 1) * cfg.eval_every,
             "first_bad_step": health.first_bad_step(jnp.append(s["ok"], health.all_finite(ts.params)),
                                                     jnp.append(s["step"], (b + 1) * cfg.eval_every)),
@@ -427,7 +517,8 @@ agents.declare(train, state=train_state)
 
 metrics.declare(train, steps="steps",
                 curves=("train_return", "test_return", "test_return_beta", "test_episodes", "td_loss", "q_mean",
-                 "episodes_terminated", "episodes_truncated", "stored_differs", "first_bad_step"))
+                 "episodes_terminated", "episodes_truncated", "stored_differs", "explore_rate", "alpha_price",
+                 "first_bad_step"))
 
 
 def q_values(cfg: DDQNConfig, params, obs) -> jax.Array:

@@ -12,6 +12,9 @@ agent's own states, :func:`occupancy`), the bias term is smallest when α(s) L(s
 
     α(s) = clip(c / L(s), m, α_max),    c such that Σ_s d(s) α(s) = budget           (:func:`level_map`)
 
+(:func:`level_price` finds c, :func:`level_alpha` applies it: a learner that sees its states one at a
+time, α-DDQN's ε(s), prices a sample and maps each new state).
+
 (explore freely where mistakes are cheap, little where they are costly), and the floor m trades
 the sensitivity term (which wants min α large) against the bias.  :func:`oracle_map` picks the
 floor that minimises the bound and makes the budget hold under the state distribution of the
@@ -50,9 +53,27 @@ def occupancy(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
     return x / jnp.sum(x)
 
 
-def _mean(d, L, c, floor, alpha_max):
-    a = jnp.clip(jnp.where(L > 0, c / jnp.where(L > 0, L, 1.0), jnp.inf), floor, alpha_max)
-    return jnp.sum(d * a), a
+def level_alpha(L: jax.Array, c, floor, alpha_max) -> jax.Array:
+    """``[...]`` α = clip(c / L, floor, alpha_max) for gaps ``L [...] >= 0`` at the price ``c``;
+    α_max where L = 0 (exploring there costs nothing)."""
+    return jnp.clip(jnp.where(L > 0, c / jnp.where(L > 0, L, 1.0), jnp.inf), floor, alpha_max)
+
+
+def level_price(L: jax.Array, d: jax.Array, budget, floor, alpha_max, iterations: int = 60) -> jax.Array:
+    """``[]`` the price c of :func:`level_alpha` with ``Σ d α = budget`` (the largest c that does not
+    overspend, by bisection; 0 if the floor and the free states, L = 0, alone overspend).
+
+    ``L [S] >= 0``, ``d [S]`` weights summing to 1; needs ``floor <= budget <= alpha_max``.
+    """
+    c_hi = alpha_max * jnp.max(L) + 1.0
+
+    def step(_, lo_hi):
+        lo, hi = lo_hi
+        mid = 0.5 * (lo + hi)
+        over = jnp.sum(d * level_alpha(L, mid, floor, alpha_max)) > budget
+        return jnp.where(over, lo, mid), jnp.where(over, mid, hi)
+
+    return jax.lax.fori_loop(0, iterations, step, (jnp.zeros_like(c_hi), c_hi))[0]
 
 
 def level_map(L: jax.Array, d: jax.Array, budget, floor, alpha_max, iterations: int = 60) -> jax.Array:
@@ -62,16 +83,8 @@ def level_map(L: jax.Array, d: jax.Array, budget, floor, alpha_max, iterations: 
     with L(s) = 0 cost nothing to explore and get ``alpha_max``, unless that alone spends more than
     the budget; then they share what the floor leaves of it.
     """
-    c_hi = alpha_max * jnp.max(L) + 1.0
-
-    def step(_, lo_hi):
-        lo, hi = lo_hi
-        mid = 0.5 * (lo + hi)
-        over = _mean(d, L, mid, floor, alpha_max)[0] > budget
-        return jnp.where(over, lo, mid), jnp.where(over, mid, hi)
-
-    lo, hi = jax.lax.fori_loop(0, iterations, step, (jnp.zeros_like(c_hi), c_hi))
-    spent0, a = _mean(d, L, lo, floor, alpha_max)
+    a = level_alpha(L, level_price(L, d, budget, floor, alpha_max, iterations), floor, alpha_max)
+    spent0 = jnp.sum(d * a)
     # the free states (L = 0) alone overspend: give them what the budget leaves above the floor
     w_free = jnp.sum(jnp.where(L > 0, 0.0, d))
     free = floor + jnp.where(w_free > 0, (budget - floor) / jnp.where(w_free > 0, w_free, 1.0), 0.0)
