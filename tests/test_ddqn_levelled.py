@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ecjax.deep import ddqn
-from ecjax.sweeps import grid, sweep
+from ecjax.sweeps import grid, sweep, zipped
 
 from helpers import small_ddqn
 
@@ -72,27 +72,36 @@ def test_expected_target_explores_with_alpha_at_each_next_state():
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("criterion", ["expected", "surrogate"])
-def test_a_map_pinned_to_one_value_is_the_fixed_rule(criterion):
-    # floor = budget = ceiling: every ε(s) is α, through the levelled code path (price, per-state maps)
-    f = jax.jit(ddqn.train)
-    fixed = f(small_ddqn(alpha=0.2, criterion=criterion, pi0=PI0), jax.random.key(4))
-    pinned = f(levelled(criterion=criterion, alpha_floor=0.2, alpha_max=0.2), jax.random.key(4))
-    for k in fixed:
+@pytest.fixture(scope="module")
+def runs():
+    """One sweep, two compiled programs: the fixed rule at α = 0.2; the levelled rule pinned to one value
+    (floor = budget = ceiling = 0.2: every ε(s) is α, through the levelled code path); and the levelled
+    rule spending 0.2 between 0.02 and 0.9; × Expected and Surrogate, 2 seeds, all on the same random numbers."""
+    block = zipped(alpha_rule=["fixed", "levelled", "levelled"], alpha_floor=[0.02, 0.2, 0.02],
+                   alpha_max=[0.9, 0.2, 0.9])
+    return sweep(ddqn.train, levelled(num_steps=3_000), grid(block, criterion=["expected", "surrogate"]), seeds=2,
+                 common_random_numbers=("alpha_rule", "alpha_floor", "alpha_max", "criterion"))
+
+
+def test_a_map_pinned_to_one_value_is_the_fixed_rule(runs):
+    fixed, pinned = runs.select(alpha_rule="fixed"), runs.select(alpha_rule="levelled", alpha_max=0.2)
+    assert len(fixed) == len(pinned) == 4
+    for k in fixed.metrics:
         if k != "alpha_price":
-            np.testing.assert_allclose(np.asarray(pinned[k]), np.asarray(fixed[k]), rtol=1e-6, err_msg=k)
-    assert np.all(np.isnan(fixed["alpha_price"])) and np.all(np.isfinite(pinned["alpha_price"]))
+            np.testing.assert_allclose(np.asarray(pinned.metrics[k]), np.asarray(fixed.metrics[k]), rtol=1e-6,
+                                       err_msg=k)
+    assert np.all(np.isnan(fixed.metrics["alpha_price"])) and np.all(np.isfinite(pinned.metrics["alpha_price"]))
 
 
-def test_levelled_agents_in_a_sweep_spend_about_the_budget_and_keep_the_floor():
-    cfg = levelled(num_steps=3_000)
-    res = sweep(ddqn.train, cfg, grid(criterion=["expected", "surrogate"]), seeds=2)
+def test_levelled_agents_in_a_sweep_spend_about_the_budget_and_keep_the_floor(runs):
+    res = runs.select(alpha_rule="levelled", alpha_max=0.9)
     rate, c = np.asarray(res.metrics["explore_rate"]), np.asarray(res.metrics["alpha_price"])
     assert rate.shape == (4, 3) and np.all(np.isfinite(c))
     assert np.all(rate >= 0.02) and np.all(rate <= 0.9)
     # stochastic approximation on the visits: near the budget, not on it
     assert np.all(np.abs(rate[:, 1:] - 0.2) < 0.05), rate
     assert not np.allclose(rate[:, -1], 0.2, atol=1e-4)      # the map really varies with the state
+    assert not np.allclose(res.metrics["train_return"], runs.select(alpha_rule="fixed").metrics["train_return"])
     stored = np.asarray(res.select(criterion="surrogate").metrics["stored_differs"])
     assert np.all(stored > 0)
 
