@@ -122,7 +122,7 @@ def run_game(game: str, a, root: Path) -> dict:
                  progress=True)
     save(main, "main", config=cfg, root=root / game, overwrite=True,
          extra={"experiment": "minatar_tradeoff", "game": game, "settings": vars(a)})
-    timing = {"main": _timing(main, a.steps)}
+    timing = {"main": sweep_timing(main, a.steps)}
     if a.paper_alphas:
         paper_cfg = cfg.replace(surrogate_stores="greedy")
         paper = sweep(ddqn.train, paper_cfg, grid(alpha_block(a.paper_alphas), criterion=["surrogate"]),
@@ -130,7 +130,7 @@ def run_game(game: str, a, root: Path) -> dict:
                       resume=resume / "paper", progress=True)
         save(paper, "paper_surrogate", config=paper_cfg, root=root / game, overwrite=True,
              extra={"experiment": "minatar_tradeoff", "game": game, "settings": vars(a)})
-        timing["paper_surrogate"] = _timing(paper, a.steps)
+        timing["paper_surrogate"] = sweep_timing(paper, a.steps)
     timing["wall_s"] = time.perf_counter() - t0
     shutil.rmtree(resume, ignore_errors=True)
     return timing
@@ -141,11 +141,12 @@ def saved_timing(root: Path, game: str, steps: int) -> dict:
     out = {}
     for part in ("main", "paper_surrogate"):
         if (root / game / part).exists():
-            out[part] = _timing(load(root / game / part), steps)
+            out[part] = sweep_timing(load(root / game / part), steps)
     return out
 
 
-def _timing(res, steps: int) -> dict:
+def sweep_timing(res, steps: int) -> dict:
+    """A sweep's agents, compile and run seconds, and agent-steps/s."""
     t = res.timing
     return {"agents": len(res), "compile_s": t["compile_s"], "run_s": t["run_s"],
             "agent_steps_per_s": len(res) * steps / t["run_s"]}
@@ -164,10 +165,11 @@ def untrained(game: str, a) -> dict:
 
     res = sweep(lambda c, k: {"score": score(k)}, cfg, None, seeds=a.seeds)
     s = np.asarray(res.metrics["score"])
-    return {"untrained_test": _iqm(s[:, 0], a.reps), "random_policy": _iqm(s[:, 1], a.reps)}
+    return {"untrained_test": iqm(s[:, 0], a.reps), "random_policy": iqm(s[:, 1], a.reps)}
 
 
-def _iqm(x: np.ndarray, reps: int, name: str = "x") -> dict:
+def iqm(x: np.ndarray, reps: int, name: str = "x") -> dict:
+    """The IQM of runs ``x [runs]`` with its 95% stratified bootstrap CI (rliable), and the run count."""
     df = stats.aggregate({name: np.asarray(x, float)[:, None]}, reps=reps)
     return {k: float(df.loc[name, k]) for k in ("iqm", "iqm_lo", "iqm_hi")} | {"runs": int(len(x))}
 
@@ -200,7 +202,7 @@ def game_summary(root: Path, game: str, a) -> dict:
     table: dict[str, dict] = {}
     for alpha in a.alphas:
         per = {m: scores(r, alpha) for m, r in by_method.items() if alpha in _alphas(r)}
-        cell = {m: {k: _iqm(v, a.reps) for k, v in s.items() if not k.startswith("stored")}
+        cell = {m: {k: iqm(v, a.reps) for k, v in s.items() if not k.startswith("stored")}
                 | {k: float(np.mean(v)) for k, v in s.items() if k.startswith("stored")} for m, s in per.items()}
         for part in ("train", "test"):
             p = stats.improvement({m: s[part][:, None] for m, s in per.items()}, "standard", reps=a.reps)
@@ -230,14 +232,20 @@ def main(argv=None) -> Path:
         summary["games"][game] = {"timing": timing, "baseline": untrained(game, a), "by_alpha": game_summary(root, game, a)}
         print(f"{game}: {timing}", flush=True)
     summary["script_wall_s" if not a.report_only else "report_wall_s"] = time.perf_counter() - t0
+    return publish(root, summary, markdown(summary, a), figure(summary, a))
+
+
+def publish(root: Path, summary: dict, text: str, fig) -> Path:
+    """Writes ``root/summary.json``, ``summary.md`` (``text``, printed too) and ``figure.png``."""
     save_json(summary, root / "summary.json")
-    (root / "summary.md").write_text(markdown(summary, a))
-    figure(summary, a).savefig(root / "figure.png", dpi=120)
-    print((root / "summary.md").read_text())
+    (root / "summary.md").write_text(text)
+    fig.savefig(root / "figure.png", dpi=120)
+    print(text)
     return root
 
 
-def _cell(d: dict) -> str:
+def cell_text(d: dict) -> str:
+    """``IQM [lo, hi]`` to two decimals."""
     return f"{d['iqm']:.2f} [{d['iqm_lo']:.2f}, {d['iqm_hi']:.2f}]"
 
 
@@ -246,16 +254,16 @@ def markdown(summary: dict, a) -> str:
     lines = [f"# α-DDQN tradeoff on MinAtar ({summary['scale']}; {a.seeds} seeds, {a.steps:,} env steps per agent)", ""]
     for game, g in summary["games"].items():
         b = g["baseline"]
-        lines += [f"## {game}", "", f"Untrained network at ε = 0.001: {_cell(b['untrained_test'])}; uniform-random "
-                  f"policy: {_cell(b['random_policy'])}.", "",
+        lines += [f"## {game}", "", f"Untrained network at ε = 0.001: {cell_text(b['untrained_test'])}; uniform-random "
+                  f"policy: {cell_text(b['random_policy'])}.", "",
                   "| α | method | train (ε = α) | test (ε = 0.001) | test ε = 0 | test ε = α/2 | P(test > DDQN) "
                   "| stored ≠ executed (first / last block) |", "|---|---|---|---|---|---|---|---|"]
         for alpha, cell in g["by_alpha"].items():
             for m, c in cell.items():
                 p = c.get("p_improves_on_ddqn_test")
                 ptxt = f"{p['p']:.2f} [{p['p_lo']:.2f}, {p['p_hi']:.2f}]" if p else "—"
-                lines.append(f"| {alpha} | {LABELS[m]} | {_cell(c['train'])} | {_cell(c['test'])} | "
-                             f"{_cell(c['test_beta_0'])} | {_cell(c['test_beta_0.5'])} | {ptxt} | "
+                lines.append(f"| {alpha} | {LABELS[m]} | {cell_text(c['train'])} | {cell_text(c['test'])} | "
+                             f"{cell_text(c['test_beta_0'])} | {cell_text(c['test_beta_0.5'])} | {ptxt} | "
                              f"{c['stored_differs_first_block']:.3f} / {c['stored_differs_last_block']:.3f} |")
         lines.append("")
         for alpha, cell in g["by_alpha"].items():

@@ -109,7 +109,7 @@ def run_game(game: str, a, root: Path) -> dict:
          extra={"experiment": "state_alpha_minatar", "game": game,
                 "settings": {k: v for k, v in vars(a).items() if k != "mt"}})
     shutil.rmtree(resume, ignore_errors=True)  # the folder is whole: its chunks are no longer needed
-    return {**mt._timing(res, a.steps), "wall_s": time.perf_counter() - t0}
+    return {**mt.sweep_timing(res, a.steps), "wall_s": time.perf_counter() - t0}
 
 
 def scores(r) -> dict[str, np.ndarray]:
@@ -128,7 +128,7 @@ def game_summary(root: Path, game: str, a) -> dict:
     for b in a.budgets:
         for c in CRITERIA:
             per = {rule: scores(res.select(alpha_rule=rule, alpha_budget=b, criterion=c)) for rule in RULES}
-            cell = {rule: {k: mt._iqm(v, a.reps) for k, v in s.items() if k not in ("explore_rate", "price")}
+            cell = {rule: {k: mt.iqm(v, a.reps) for k, v in s.items() if k not in ("explore_rate", "price")}
                     | {"explore_rate": {"mean": float(np.mean(s["explore_rate"])),
                                         "min": float(np.min(s["explore_rate"])),
                                         "max": float(np.max(s["explore_rate"]))}}
@@ -148,22 +148,18 @@ def main(argv=None) -> Path:
                "scale": "game score (MinAtar points per episode), IQM over seeds with 95% stratified bootstrap CIs",
                "games": {}}
     for game in a.games:
-        timing = ({"main": mt._timing(load(root / game / "main"), a.steps)} if a.report_only
+        timing = ({"main": mt.sweep_timing(load(root / game / "main"), a.steps)} if a.report_only
                   else run_game(game, a, root))
         summary["games"][game] = {"timing": timing, "baseline": mt.untrained(game, a.mt),
                                   "cells": game_summary(root, game, a)}
         print(f"{game}: {timing}", flush=True)
     summary["script_wall_s" if not a.report_only else "report_wall_s"] = time.perf_counter() - t0
-    save_json(summary, root / "summary.json")
-    (root / "summary.md").write_text(markdown(summary, a))
-    figure(summary, a).savefig(root / "figure.png", dpi=120)
-    print((root / "summary.md").read_text())
-    return root
+    return mt.publish(root, summary, markdown(summary, a), figure(summary, a))
 
 
 def markdown(summary: dict, a) -> str:
     """Per game, budget and criterion: fixed and levelled side by side, P(levelled > fixed)."""
-    cell, p = mt._cell, lambda d: f"{d['p']:.2f} [{d['p_lo']:.2f}, {d['p_hi']:.2f}]"
+    cell, p = mt.cell_text, lambda d: f"{d['p']:.2f} [{d['p_lo']:.2f}, {d['p_hi']:.2f}]"
     lines = [f"# State-wise ε(s) in α-DDQN on MinAtar ({summary['scale']}; {a.seeds} seeds, {a.steps:,} env steps "
              f"per agent; levelled map: floor {a.floor:g}, ceiling {a.alpha_max:g}, η {a.rate:g})", ""]
     for game, g in summary["games"].items():
