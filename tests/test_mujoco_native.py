@@ -253,11 +253,13 @@ def test_ddpg_takes_the_backend():
     task = cfg.env.make() if hasattr(cfg.env, "make") else cfg.env  # ddpg may hold a lazy handle to the task
     assert isinstance(task, native.MujocoTask) and (cfg.obs_size, cfg.action_size) == (11, 3)
     ddpg._check_task(task)  # the learner's own shape check (abstract: nothing runs)
-    # HalfCheetah's default backend is native MuJoCo (control.ENV_BACKENDS); the others' stay Brax's
-    cheetah = ddpg.ddpg_config("halfcheetah", num_steps=256, eval_every=128, learning_starts=64, buffer_size=256)
-    made = cheetah.env.make() if hasattr(cheetah.env, "make") else cheetah.env
-    assert isinstance(made, native.MujocoTask) and cheetah.obs_size == 17
-    assert all(control.default_backend(n) != "mujoco" for n in control.BRAX if n != "halfcheetah")
+    # HalfCheetah's and Walker2d's default backend is native MuJoCo (control.ENV_BACKENDS); the others' stay Brax's
+    for name, obs in (("halfcheetah", 17), ("walker2d", 17)):
+        cfg = ddpg.ddpg_config(name, num_steps=256, eval_every=128, learning_starts=64, buffer_size=256)
+        made = cfg.env.make() if hasattr(cfg.env, "make") else cfg.env
+        assert isinstance(made, native.MujocoTask) and cfg.obs_size == obs
+    native_default = {n for n in control.BRAX if control.default_backend(n) == "mujoco"}
+    assert native_default == {"halfcheetah", "walker2d"}
 
 
 @pytest.mark.slow

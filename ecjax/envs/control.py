@@ -11,8 +11,8 @@ Backends: ``"mujoco"`` is native MuJoCo on gymnasium's v5 models and task defini
 host callback (:mod:`ecjax.envs.mujoco`, ``docs/mujoco.md``); the others are Brax's.  ``spring`` is
 the default here, the fastest Brax pipeline on a CPU (HalfCheetah with 64 envs: about 14,000 steps/s
 on ``spring``, 4,600 on ``positional``, 1,500 on ``mjx``), except where its physics fails the task or
-native MuJoCo is faster (:data:`ENV_BACKENDS`: InvertedPendulum runs on ``generalized``, HalfCheetah on
-``mujoco``); ``backend="mjx"`` gives MuJoCo's own dynamics on JAX, ``"mujoco"`` the same model natively.
+native MuJoCo is faster (:data:`ENV_BACKENDS`: InvertedPendulum runs on ``generalized``, HalfCheetah and
+Walker2d on ``mujoco``); ``backend="mjx"`` gives MuJoCo's own dynamics on JAX, ``"mujoco"`` the same model natively.
 """
 
 from __future__ import annotations
@@ -33,9 +33,11 @@ DEFAULT_BACKEND = "spring"
 # reaches 1,000 within 20,000 steps (results/mujoco_ddpg/).  generalized runs it at about 40% of spring's speed.
 # And where native MuJoCo is the fastest physics and σ-DDPG learns on it: HalfCheetah, 30,000 env-steps/s at
 # 100 agents against spring's 7,500 (results/benchmarks/physics.quiet.*), σ-DDPG end to end twice spring's speed,
-# three agents' test return -222 -> 764 over 20,000 steps (physics.learn.*).  On the other tasks spring (or
-# generalized) is faster than native MuJoCo here (docs/mujoco.md).
-ENV_BACKENDS = {"inverted_pendulum": "generalized", "halfcheetah": "mujoco"}
+# three agents' test return -222 -> 764 over 20,000 steps (physics.learn.*).  Walker2d: on spring DDPG did
+# not learn in 60,000 steps (test return 268 ± 120 against the untrained actor's 310 ± 264, 3 seeds), on native
+# MuJoCo it did (367 ± 199 against 26 ± 59; results/mujoco_check/).  Ant and Humanoid learned on neither backend
+# in 60,000 steps and stay on spring, the faster here (docs/studies/mujoco_ddpg.md, "Learning checks").
+ENV_BACKENDS = {"inverted_pendulum": "generalized", "halfcheetah": "mujoco", "walker2d": "mujoco"}
 
 
 def default_backend(name: str) -> str:
