@@ -172,6 +172,8 @@ def run_env(a, env: str) -> dict:
          extra={"experiment": "mujoco_ddpg", "env": env, "backend": backend, "final": final, "env_wall_s": wall,
                 "agent_steps_per_s": rate, "final_points": a.final_points, "schedule": a.schedule})
     shutil.rmtree(resume, ignore_errors=True)  # the folder is whole: its chunks are no longer needed
+    if resume.parent.exists() and not any(resume.parent.iterdir()):
+        resume.parent.rmdir()  # no other env's run left to pick up
     return {"env": env, "backend": backend, "steps": steps, "eval_every": every, "agents": len(res), "sigmas": sigmas,
             "criteria": a.criteria, "schedule": a.schedule,
             "final": final, "bands": bands, "x": x.tolist(), "timing": res.timing, "agent_steps_per_s": rate,
