@@ -253,13 +253,14 @@ def test_ddpg_takes_the_backend():
     task = cfg.env.make() if hasattr(cfg.env, "make") else cfg.env  # ddpg may hold a lazy handle to the task
     assert isinstance(task, native.MujocoTask) and (cfg.obs_size, cfg.action_size) == (11, 3)
     ddpg._check_task(task)  # the learner's own shape check (abstract: nothing runs)
-    # HalfCheetah's and Walker2d's default backend is native MuJoCo (control.ENV_BACKENDS); the others' stay Brax's
-    for name, obs in (("halfcheetah", 17), ("walker2d", 17)):
+    # HalfCheetah's, Hopper's and Walker2d's default backend is native MuJoCo (control.ENV_BACKENDS); the others'
+    # stay Brax's
+    for name, obs in (("halfcheetah", 17), ("hopper", 11), ("walker2d", 17)):
         cfg = ddpg.ddpg_config(name, num_steps=256, eval_every=128, learning_starts=64, buffer_size=256)
         made = cfg.env.make() if hasattr(cfg.env, "make") else cfg.env
         assert isinstance(made, native.MujocoTask) and cfg.obs_size == obs
     native_default = {n for n in control.BRAX if control.default_backend(n) == "mujoco"}
-    assert native_default == {"halfcheetah", "walker2d"}
+    assert native_default == {"halfcheetah", "hopper", "walker2d"}
 
 
 @pytest.mark.slow

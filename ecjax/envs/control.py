@@ -11,8 +11,8 @@ Backends: ``"mujoco"`` is native MuJoCo on gymnasium's v5 models and task defini
 host callback (:mod:`ecjax.envs.mujoco`, ``docs/mujoco.md``); the others are Brax's.  ``spring`` is
 the default here, the fastest Brax pipeline on a CPU (HalfCheetah with 64 envs: about 14,000 steps/s
 on ``spring``, 4,600 on ``positional``, 1,500 on ``mjx``), except where its physics fails the task or
-native MuJoCo is faster (:data:`ENV_BACKENDS`: InvertedPendulum runs on ``generalized``, HalfCheetah and
-Walker2d on ``mujoco``); ``backend="mjx"`` gives MuJoCo's own dynamics on JAX, ``"mujoco"`` the same model natively.
+native MuJoCo is faster (:data:`ENV_BACKENDS`: InvertedPendulum runs on ``generalized``, HalfCheetah,
+Hopper and Walker2d on ``mujoco``); ``backend="mjx"`` gives MuJoCo's own dynamics on JAX, ``"mujoco"`` the same model natively.
 """
 
 from __future__ import annotations
@@ -35,9 +35,11 @@ DEFAULT_BACKEND = "spring"
 # 100 agents against spring's 7,500 (results/benchmarks/physics.quiet.*), σ-DDPG end to end twice spring's speed,
 # three agents' test return -222 -> 764 over 20,000 steps (physics.learn.*).  Walker2d: on spring DDPG did
 # not learn in 60,000 steps (test return 268 ± 120 against the untrained actor's 310 ± 264, 3 seeds), on native
-# MuJoCo it did (367 ± 199 against 26 ± 59; results/mujoco_check/).  Ant and Humanoid learned on neither backend
-# in 60,000 steps and stay on spring, the faster here (docs/studies/mujoco_ddpg.md, "Learning checks").
-ENV_BACKENDS = {"inverted_pendulum": "generalized", "halfcheetah": "mujoco", "walker2d": "mujoco"}
+# MuJoCo it did (367 ± 199 against 26 ± 59; results/mujoco_check/).  Hopper: on spring 269 ± 21 at 60,000
+# steps, within the untrained actor's spread (134 ± 146); on native MuJoCo DDPG reached 403 at 60,000 and 627 at
+# 150,000 against an untrained 34 ± 19 (8 seeds, results/mujoco_tradeoff/hopper).  Ant and Humanoid learned on
+# neither backend in 60,000 steps and stay on spring, the faster here (docs/studies/mujoco_ddpg.md).
+ENV_BACKENDS = {"inverted_pendulum": "generalized", "halfcheetah": "mujoco", "hopper": "mujoco", "walker2d": "mujoco"}
 
 
 def default_backend(name: str) -> str:
