@@ -36,8 +36,8 @@ DEFAULT_BACKEND = "spring"
 # three agents' test return -222 -> 764 over 20,000 steps (physics.learn.*).  Walker2d: on spring DDPG did
 # not learn in 60,000 steps (test return 268 ± 120 against the untrained actor's 310 ± 264, 3 seeds), on native
 # MuJoCo it did (367 ± 199 against 26 ± 59; results/mujoco_check/).  Hopper: on spring 269 ± 21 at 60,000
-# steps, within the untrained actor's spread (134 ± 146); on native MuJoCo DDPG reached 403 at 60,000 and 627 at
-# 150,000 against an untrained 34 ± 19 (8 seeds, results/mujoco_tradeoff/hopper).  Ant and Humanoid learned on
+# steps, within the untrained actor's spread (134 ± 146); on native MuJoCo DDPG reached 403 at 60,000 and 627 over
+# 120,000-150,000 against an untrained 34 ± 19 (8 seeds, results/mujoco_tradeoff/hopper).  Ant and Humanoid learned on
 # neither backend in 60,000 steps and stay on spring, the faster here (docs/studies/mujoco_ddpg.md).
 ENV_BACKENDS = {"inverted_pendulum": "generalized", "halfcheetah": "mujoco", "hopper": "mujoco", "walker2d": "mujoco"}
 
