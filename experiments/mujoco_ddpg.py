@@ -63,7 +63,8 @@ DEFAULTS = {"inverted_pendulum": (30_000, 3_000, 4), "halfcheetah": (150_000, 10
 TEST_FRACTIONS = (0.25, 0.5, 0.75)  # σ' / σ
 TABLE_SIGMA = 0.2
 # Updates: ecjax's default (one gradient step per env step) or the reference code's (50 after every 100 env steps).
-SCHEDULES = {"step": {"train_every": 1, "updates_per_train": 1}, "reference": {"train_every": 100, "updates_per_train": 50}}
+SCHEDULES = {"step": {"train_every": 1, "updates_per_train": 1},
+             "reference": {"train_every": 100, "updates_per_train": 50}}
 
 
 def parse_args(argv=None):

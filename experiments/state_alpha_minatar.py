@@ -135,7 +135,8 @@ def game_summary(root: Path, game: str, a) -> dict:
                     for rule, s in per.items()}
             for part in ("train", "test", "test_half"):
                 p = stats.improvement({rule: s[part][:, None] for rule, s in per.items()}, "fixed", reps=a.reps)
-                cell["levelled"][f"p_beats_fixed_{part}"] = {k: float(p.loc["levelled", k]) for k in ("p", "p_lo", "p_hi")}
+                cell["levelled"][f"p_beats_fixed_{part}"] = {k: float(p.loc["levelled", k])
+                                                             for k in ("p", "p_lo", "p_hi")}
             out[f"b={b:g}/{c}"] = cell
     return out
 

@@ -12,7 +12,8 @@ host callback (:mod:`ecjax.envs.mujoco`, ``docs/mujoco.md``); the others are Bra
 the default here, the fastest Brax pipeline on a CPU (HalfCheetah with 64 envs: about 14,000 steps/s
 on ``spring``, 4,600 on ``positional``, 1,500 on ``mjx``), except where its physics fails the task or
 native MuJoCo is faster (:data:`ENV_BACKENDS`: InvertedPendulum runs on ``generalized``, HalfCheetah,
-Hopper and Walker2d on ``mujoco``); ``backend="mjx"`` gives MuJoCo's own dynamics on JAX, ``"mujoco"`` the same model natively.
+Hopper and Walker2d on ``mujoco``); ``backend="mjx"`` gives MuJoCo's own dynamics on JAX, ``"mujoco"`` the
+same model natively.
 """
 
 from __future__ import annotations
