@@ -49,7 +49,7 @@ def _legend_outside(fig):
 @pytest.mark.parametrize("fam, curves, panels", [
     ("tabular", ["v_greedy", "v_mix", "v_beta", "q_err", "q_alpha_err", "train_return", "explore_rate"], ["α = 0.3", "α = prior"]),
     ("ddqn", ["train_return", "test_return", "test_episodes", "td_loss", "q_mean", "episodes_terminated",
-              "episodes_truncated", "stored_differs", "first_bad_step"], [""]),
+              "episodes_truncated", "stored_differs", "explore_rate", "first_bad_step"], [""]),
     ("ddpg", ["train_return", "test_return", "test_episodes", "critic_loss", "actor_loss", "q_mean",
               "episodes_terminated", "episodes_truncated", "first_bad_step"], [""]),
 ])
@@ -68,6 +68,8 @@ def test_plot_on_each_learners_default_outputs(folders, fam, curves, panels, cap
         assert all(t in skipped for t in ("q ", "q_alpha ", "episode_returns")) and "q_alpha" in out
     else:
         assert ("test_return_beta" if fam == "ddqn" else "test_return_sigma") in skipped
+    if fam == "ddqn":  # the fixed rule's price is NaN throughout: nothing to draw
+        assert "alpha_price (no finite value)" in skipped
     axes = _drawn(fig)
     assert len(axes) == len(curves) * len(panels)
     assert sorted(set(lay["panel_titles"])) == sorted(panels)

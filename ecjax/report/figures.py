@@ -252,7 +252,8 @@ def _trailing(result, metric: str) -> tuple[int, ...]:
 
 def plot_rows(result, metrics: Sequence[str] | None = None) -> tuple[list[Row], list[str]]:
     """``(rows, skipped)``: what ``metrics`` (default :func:`default_metrics`) plot as, and what was left
-    out (tables, curves with an empty trailing axis) with why."""
+    out (tables, curves with an empty trailing axis, by default curves with no finite value, such as α-DDQN's
+    ``alpha_price`` under the fixed rule) with why."""
     explicit = metrics is not None
     if explicit and (isinstance(metrics, str) or not all(isinstance(m, str) for m in metrics)):
         raise ValueError(f"argument 'metrics' must be a list of metric names; got {metrics!r}")
@@ -275,6 +276,10 @@ def plot_rows(result, metrics: Sequence[str] | None = None) -> tuple[list[Row], 
                 raise ValueError(f"argument 'metrics': '{m}' has an empty trailing axis (shape [T, "
                                  f"{', '.join(map(str, trail))}]): nothing to plot")
             skipped.append(f"{m} (empty trailing axis {list(trail)})")
+            continue
+        values = np.asarray(result.metrics[m])
+        if not explicit and values.dtype.kind == "f" and not np.isfinite(values).any():
+            skipped.append(f"{m} (no finite value)")
             continue
         if width == 1:
             rows.append(Row(m, None if not trail else 0, m, is_curve))
