@@ -79,9 +79,9 @@ def test_gaussian_bias_bound_holds(seed):
     grid = sg.action_grid(-1, 1, 41)
     emp_r, emp_p = bounds.empirical_action_lipschitz(cmdp, grid)
     assert emp_r <= L_r + 1e-9 and emp_p <= L_p + 1e-9
-    v_star = sg.sigma_optimal(cmdp, grid, 0.0).v
-    sigmas = jnp.array([0.05, 0.1, 0.3, 0.6])
-    v_sig = jax.vmap(lambda s: sg.sigma_optimal(cmdp, grid, s).v)(sigmas)
+    # one compiled solve for σ = 0 and the grid (eager, the solver's loops dispatch op by op)
+    v_all = jax.jit(jax.vmap(lambda s: sg.sigma_optimal(cmdp, grid, s).v))(jnp.array([0.0, 0.05, 0.1, 0.3, 0.6]))
+    v_star, v_sig, sigmas = v_all[0], v_all[1:], jnp.array([0.05, 0.1, 0.3, 0.6])
     gaps = jnp.max(jnp.abs(v_star - v_sig), -1)
     bound = jax.vmap(lambda s: bounds.sigma_bias_bound(L_r, L_p, 1.0, cmdp.gamma, s))(sigmas)
     assert np.all(np.asarray(gaps) <= np.asarray(bound))
