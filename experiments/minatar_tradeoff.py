@@ -249,13 +249,17 @@ def cell_text(d: dict) -> str:
     return f"{d['iqm']:.2f} [{d['iqm_lo']:.2f}, {d['iqm_hi']:.2f}]"
 
 
+def game_header(game: str, baseline: dict) -> list[str]:
+    """A game's section title and its baselines (the untrained network, the uniform-random policy)."""
+    return [f"## {game}", "", f"Untrained network at ε = 0.001: {cell_text(baseline['untrained_test'])}; "
+            f"uniform-random policy: {cell_text(baseline['random_policy'])}.", ""]
+
+
 def markdown(summary: dict, a) -> str:
     """The study's tables: per game and α, each method's train / test IQM, and P(> DDQN)."""
     lines = [f"# α-DDQN tradeoff on MinAtar ({summary['scale']}; {a.seeds} seeds, {a.steps:,} env steps per agent)", ""]
     for game, g in summary["games"].items():
-        b = g["baseline"]
-        lines += [f"## {game}", "", f"Untrained network at ε = 0.001: {cell_text(b['untrained_test'])}; uniform-random "
-                  f"policy: {cell_text(b['random_policy'])}.", "",
+        lines += game_header(game, g["baseline"]) + [
                   "| α | method | train (ε = α) | test (ε = 0.001) | test ε = 0 | test ε = α/2 | P(test > DDQN) "
                   "| stored ≠ executed (first / last block) |", "|---|---|---|---|---|---|---|---|"]
         for alpha, cell in g["by_alpha"].items():

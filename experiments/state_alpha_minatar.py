@@ -164,9 +164,7 @@ def markdown(summary: dict, a) -> str:
     lines = [f"# State-wise ε(s) in α-DDQN on MinAtar ({summary['scale']}; {a.seeds} seeds, {a.steps:,} env steps "
              f"per agent; levelled map: floor {a.floor:g}, ceiling {a.alpha_max:g}, η {a.rate:g})", ""]
     for game, g in summary["games"].items():
-        b0 = g["baseline"]
-        lines += [f"## {game}", "", f"Untrained network at ε = 0.001: {cell(b0['untrained_test'])}; uniform-random "
-                  f"policy: {cell(b0['random_policy'])}.", "",
+        lines += mt.game_header(game, g["baseline"]) + [
                   "| budget b | method | rule | ε spent (mean [min, max] over seeds) | train | test (ε = 0.001) "
                   "| test ε = b/2 | P(levelled > fixed): train / test |", "|---|---|---|---|---|---|---|---|"]
         for key, c in g["cells"].items():
