@@ -112,9 +112,11 @@ def test_vmap_over_a_batch_of_mdps_equals_one_at_a_time():
 def test_vmap_over_gamma():
     mdp = random_mdps(1)[0]
     gammas = jnp.linspace(0.0, 0.95, 7)
-    vs = jax.vmap(lambda g: bm.solve(mdp.replace(gamma=g)).v)(gammas)
+    one = lambda g: bm.solve(mdp.replace(gamma=g)).v
+    vs = jax.vmap(one)(gammas)
+    one = jax.jit(one)  # each γ alone (one compiled program: eager, the solver dispatches op by op)
     for g, v in zip(gammas, vs):
-        np.testing.assert_allclose(v, bm.solve(mdp.replace(gamma=g)).v, atol=1e-10)
+        np.testing.assert_allclose(v, one(g), atol=1e-10)
     # γ = 0: the value is the best immediate reward.
     np.testing.assert_allclose(vs[0], mdp.r.max(-1), atol=1e-12)
 

@@ -76,7 +76,7 @@ def test_continuous_no_improvement_example():
     gamma = 0.9
     cmdp = ex.no_improvement_continuous(gamma)
     grid = sg.action_grid(-3.0, 3.0, 121)
-    sol = sg.sigma_optimal(cmdp, grid, 1.0)
+    sol = jax.jit(lambda: sg.sigma_optimal(cmdp, grid, 1.0))()  # compiled: eager, its loops dispatch op by op
     np.testing.assert_allclose(sol.mu, [[0.0]], atol=1e-12)
     per_step = (1 - gamma) * float(sol.v[0])
     closed_form = 1 / np.sqrt(3 * np.pi) * np.exp(-1 / 3)  # ½(e^{-1/3}+e^{-1/3})/√(3π)

@@ -61,16 +61,21 @@ def test_gaussian_equivalence_lemma():
     cmdp, _, _ = smooth_cmdp(1)
     grid = sg.action_grid(-1, 1, 11)
     rng = np.random.default_rng(0)
-    for sigma in [0.1, 0.4]:
+
+    @jax.jit  # one compiled program for both σ (eager, the solvers' loops dispatch op by op)
+    def quantities(sigma, idx):
         msig = sg.sigma_surrogate(cmdp, grid, sigma)
-        idx = rng.integers(0, 11, 4)
         v_sur = bm.policy_evaluation(msig, jax.nn.one_hot(idx, 11, dtype=jnp.float64))
         v_gauss = sg.gaussian_policy_evaluation(cmdp, jnp.asarray(grid)[idx], sigma)
+        sol = sg.sigma_optimal(cmdp, grid, sigma)
+        return v_sur, v_gauss, sol.v, sg.bellman_sigma(msig, sol.v)
+
+    for sigma in [0.1, 0.4]:
+        v_sur, v_gauss, v_opt, backup = quantities(jnp.float64(sigma), jnp.asarray(rng.integers(0, 11, 4)))
         np.testing.assert_allclose(v_sur, v_gauss, atol=1e-10)
         # σ-optimal beats every other mean on the grid.
-        sol = sg.sigma_optimal(cmdp, grid, sigma)
-        assert np.all(np.asarray(v_sur) <= np.asarray(sol.v) + 1e-10)
-        np.testing.assert_allclose(sg.bellman_sigma(msig, sol.v), sol.v, atol=1e-10)
+        assert np.all(np.asarray(v_sur) <= np.asarray(v_opt) + 1e-10)
+        np.testing.assert_allclose(backup, v_opt, atol=1e-10)
 
 
 @pytest.mark.parametrize("seed", range(3))
