@@ -52,6 +52,15 @@ def test_the_map_is_alpha_before_the_first_price_and_under_the_fixed_rule():
     assert float(ddqn.state_alpha(small_ddqn(alpha=0.3), q, jnp.float32(5.0))) == pytest.approx(0.3)
 
 
+@pytest.mark.parametrize("starts, batch", [(0, 4), (250, 32)])
+def test_the_first_update_sets_the_price_whatever_learning_starts(starts, batch):
+    # the first price is set in the first update's unit only: learning_starts = 0 (an update after the first unit)
+    # and one that is not a multiple of train_every both reach it
+    cfg = levelled(learning_starts=starts, batch_size=batch, num_steps=1_000, eval_every=500)
+    out = jax.jit(ddqn.train)(cfg, jax.random.key(0))
+    assert np.all(np.isfinite(out["alpha_price"])) and np.all(out["alpha_price"] > 0)
+
+
 def test_expected_target_explores_with_alpha_at_each_next_state():
     cfg = levelled(criterion="expected", gamma=0.9)
     net = ddqn.network(cfg)

@@ -379,16 +379,18 @@ def update(cfg: DDQNConfig, net, ts: TrainState, key, t):
     """Samples a batch, takes one gradient step, and syncs θ⁻ ← θ when ``t`` crosses a target period
     (and sets the levelled rule's first price, from the batch's next states)."""
     batch = replay.sample(ts.buffer, key, cfg.batch_size)
+    unit = cfg.train_every * cfg.num_envs
     c = ts.price
     if cfg.alpha_rule == "levelled":
-        c = jnp.where(jnp.isnan(c), first_price(cfg, net.apply(ts.params, batch["next_obs"])), c)
+        # t is unbatched (see train_state), so this stays a real branch: the bisection runs at the first update only
+        c = jax.lax.cond(t - unit < max(cfg.learning_starts, 1),  # the previous unit took no update
+                         lambda: first_price(cfg, net.apply(ts.params, batch["next_obs"])), lambda: c)
     # The targets first, outside the gradient: nothing of them is differentiated or traced twice.
     y = td_targets(cfg, net, ts.params, ts.target_params, batch, c)
     (loss, q_mean), grads = jax.value_and_grad(lambda p: loss_fn(cfg, net, p, ts.target_params, batch, y),
                                                has_aux=True)(ts.params)
     updates, opt_state = optimizer(cfg).update(grads, ts.opt_state, ts.params)
     params = optax.apply_updates(ts.params, updates)
-    unit = cfg.train_every * cfg.num_envs
     sync = (t // cfg.target_period) != ((t - unit) // cfg.target_period)
     target = jax.tree.map(lambda p, q: jnp.where(sync, p, q), params, ts.target_params)
     return ts.replace(params=params, target_params=target, opt_state=opt_state, price=c), (loss, q_mean)
