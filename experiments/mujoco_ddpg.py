@@ -11,7 +11,8 @@ L2 1e-2, batch 64, τ 0.01, γ 0.99, observations normalised and clipped to ±5,
 step after 1,000 steps (``--schedule reference``: the reference code's 50 updates after every 100 env steps),
 Gaussian noise, D1 = D2 = 10 for Expected), a 100,000-transition buffer
 (the paper: 1e6), episodes cut at 1,000 steps and bootstrapped through the cut (the paper's code
-treated the cut as a terminal).  Brax's ``spring`` backend (``--backend mjx`` for MuJoCo's own).
+treated the cut as a terminal).  Each env's default backend (``ecjax.envs.control.ENV_BACKENDS``; ``--backend``
+for another).
 
 The criterion is a split axis (``sweep(..., split_axes=("criterion",))``): DDPG and Surrogate agents
 skip Expected's noise draws.  With ``--parallel`` (the default where there are 2+ CPUs) each env runs
@@ -24,7 +25,7 @@ figure.png, tradeoff_<env>.png}`` (one per env swept over σ).
     python experiments/mujoco_ddpg.py                    # about 45 minutes on 2 cores
     python experiments/mujoco_ddpg.py --envs inverted_pendulum --steps 8000 --sigmas 0 0.2 --seeds 2 --name mujoco_smoke
     python experiments/mujoco_ddpg.py --envs hopper --criteria ddpg --seeds 3 --steps 50000 --backend spring \
-        --schedule reference --name mujoco_check/spring      # a learning check: DDPG alone on one backend
+        --schedule reference --out results/mujoco_check --name spring   # a learning check: DDPG alone on one backend
 """
 
 from __future__ import annotations
@@ -266,8 +267,11 @@ def main(argv=None) -> Path:
                       "provenance": provenance()} for e in a.envs}
         path = root / "untrained.json"
         if path.exists():  # other envs' baselines, measured earlier into the same folder, are kept
-            record = {**json.loads(path.read_text())["untrained"], **record}
-        save_json({"untrained": record, "seeds": a.seeds, **provenance()}, path)
+            old = json.loads(path.read_text())
+            # (files written before each env held its own seed count kept one for all, at the top)
+            earlier = {e: {"seeds": old.get("seeds"), **r} for e, r in old["untrained"].items()}
+            record = {**earlier, **record}
+        save_json({"untrained": record, **provenance()}, path)
         print({e: r["test_return"] for e, r in record.items()})
         return root
     if a.parallel and len(a.envs) > 1:
