@@ -4,6 +4,7 @@ the update schedule, the L2 convention, the update order and the OU draws' condi
 import jax
 import jax.numpy as jnp
 import numpy as np
+import flax.linen as nn
 import pytest
 
 from ecjax import criterion as crit
@@ -113,6 +114,64 @@ def test_surrogate_buffer_holds_mu_while_the_env_received_mu_plus_noise():
     assert a.std(0).min() > 0.3 and np.abs(a).max() <= 1.0
 
 
+class _ConcatCritic(nn.Module):
+    """The critic as DDPG writes it: the action concatenated to the first hidden layer's output, flax's
+    Dense and LayerNorm (the reference that ddpg.Critic's split join layer must equal)."""
+
+    hidden: tuple
+    layer_norm: bool
+
+    @nn.compact
+    def __call__(self, obs, action):
+        join = lambda x: jnp.concatenate([jnp.broadcast_to(x, action.shape[:-1] + x.shape[-1:]), action], -1)
+        x = obs
+        for i, h in enumerate(self.hidden):
+            x = nn.Dense(h, name=f"Dense_{i}")(join(x) if i == 1 else x)
+            x = nn.relu(nn.LayerNorm(name=f"LayerNorm_{i}")(x) if self.layer_norm else x)
+        out = ddpg._shift(nn.initializers.uniform(6e-3))
+        return nn.Dense(1, kernel_init=out, bias_init=out, name="out")(join(x) if len(self.hidden) == 1 else x)[..., 0]
+
+
+@pytest.mark.parametrize("hidden", [(64, 64), (16,), (16, 8, 4)])
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_the_critic_is_dense_and_layer_norm_of_the_concatenated_action(hidden, layer_norm):
+    # The same parameters (tree and initial values), and the same Q and gradients to float32 rounding, for
+    # one action per state [B, d] and for D draws per state [D, B, d] (the closed-form norm statistics).
+    net, ref = ddpg.Critic(hidden, layer_norm), _ConcatCritic(hidden, layer_norm)
+    k = jax.random.split(jax.random.key(0), 4)
+    p = net.init(k[0], jnp.zeros((1, 5)), jnp.zeros((1, 3)))
+    p_ref = ref.init(k[0], jnp.zeros((1, 5)), jnp.zeros((1, 3)))
+    assert jax.tree.structure(p) == jax.tree.structure(p_ref)
+    for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(p_ref)):
+        np.testing.assert_array_equal(a, b)
+    leaves, tdef = jax.tree.flatten(p)  # away from the initial scale ones and near-zero output layer
+    p = jax.tree.unflatten(tdef, [x + 0.5 * jax.random.normal(kk, x.shape) for x, kk in
+                                  zip(leaves, jax.random.split(k[1], len(leaves)))])
+    obs = 3.0 * jax.random.normal(k[2], (64, 5))
+    for shape in ((64, 3), (10, 64, 3)):
+        act = jax.random.uniform(k[3], shape, minval=-1.0, maxval=1.0)
+        q, q_ref = net.apply(p, obs, act), ref.apply(p, obs, act)
+        assert q.shape == shape[:-1]
+        np.testing.assert_allclose(q, q_ref, rtol=2e-5, atol=2e-5 * float(jnp.abs(q_ref).max()))
+        for argnum in (0, 1):  # d/dparams (the critic loss), d/daction (the actor's gradient)
+            g = jax.grad(lambda p, a: net.apply(p, obs, a).sum(), argnum)(p, act)
+            g_ref = jax.grad(lambda p, a: ref.apply(p, obs, a).sum(), argnum)(p, act)
+            for x, y in zip(jax.tree.leaves(g), jax.tree.leaves(g_ref)):
+                np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-4 * float(jnp.abs(y).max()))
+
+
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_noise_draws_repeat_only_the_action_wide_part_of_the_critic(layer_norm):
+    # Expected's D draws per state share the obs layers and the obs part of the join layer: ten draws must
+    # cost far less than ten critics (they cost 9-10x when the concatenated action went through the 64-wide
+    # layer once per draw).
+    net = ddpg.Critic((64, 64), layer_norm)
+    p = net.init(jax.random.key(0), jnp.zeros((1, 17)), jnp.zeros((1, 1)))
+    flops = lambda D: jax.jit(net.apply).lower(p, jnp.zeros((64, 17)), jnp.zeros((D, 64, 1))).compile(
+    ).cost_analysis()["flops"]
+    assert flops(10) < 4 * flops(1), (flops(10), flops(1))
+
+
 def test_with_sigma_zero_the_three_learners_are_the_same_algorithm():
     f = jax.jit(ddpg.train_state)
     outs = [f(bandit_cfg(sigma=0.0, criterion=c), jax.random.key(2)) for c in ("standard", "expected", "surrogate")]
@@ -128,8 +187,11 @@ def test_with_sigma_zero_the_three_learners_are_the_same_algorithm():
 
 def test_all_three_reach_the_optimum_of_the_quadratic_bandit():
     # r(a) = -Σ (a - target)²: under any noise σ the best mean is the target, for every criterion.
-    # The actor starts at μ ≈ 0, 0.58 away; each learner must end within 0.1 of the target.
-    cfg = bandit_cfg(sigma=0.2, num_steps=4_000, eval_every=1_000, learning_starts=200, buffer_size=4_000)
+    # The actor starts at μ ≈ 0, 0.58 away; each learner must end within 0.1 of the target.  Surrogate's
+    # critic sees chosen actions only, so it starts from uniform ones (random_warmup, as act() says it needs):
+    # without them it ended 0.07-0.24 away over 8 seeds, and the test passed on two seeds by chance.
+    cfg = bandit_cfg(sigma=0.2, num_steps=4_000, eval_every=1_000, learning_starts=200, buffer_size=4_000,
+                     random_warmup=True)
     run = lambda c, k: ddpg.policy(c, ddpg.train_state(c, k)[0], jnp.ones((1, 1)))[0]
     res = sweep(run, cfg, grid(criterion=[0, 1, 2]), seeds=2)
     target = np.asarray(cfg.env.target)

@@ -264,6 +264,50 @@ class Actor(nn.Module):
         return jnp.tanh(out)
 
 
+class JoinDense(nn.Module):
+    """``Dense(features)`` of ``concat([x, a], -1)`` (its kernel ``[X + d, features]``: the same parameters),
+    returned in two parts, ``u = x @ K[:X] + b`` and ``K[X:]`` (``[d, features]``), whose sum
+    ``u + a @ K[X:]`` is the layer's output.  For ``x [B, X]`` and D action draws ``a [D, B, d]``, the
+    ``X``-wide product runs once for all the draws; only the ``d``-wide one is per draw."""
+
+    features: int
+    kernel_init: Any = nn.initializers.lecun_normal()
+    bias_init: Any = nn.initializers.zeros_init()
+
+    @nn.compact
+    def __call__(self, x, d: int):
+        X = x.shape[-1]
+        kernel = self.param("kernel", self.kernel_init, (X + d, self.features), jnp.float32)
+        bias = self.param("bias", self.bias_init, (self.features,), jnp.float32)
+        return x @ kernel[:X] + bias, kernel[X:]
+
+
+class _Affine(nn.Module):
+    """The parameters of ``nn.LayerNorm`` (``scale`` ones, ``bias`` zeros), for :func:`join_layer_norm`."""
+
+    @nn.compact
+    def __call__(self, features: int):
+        return (self.param("scale", nn.initializers.ones_init(), (features,), jnp.float32),
+                self.param("bias", nn.initializers.zeros_init(), (features,), jnp.float32))
+
+
+def join_layer_norm(u, k_a, a, scale, bias, eps: float = 1e-6):
+    """``LayerNorm(u + a @ k_a)`` over the last axis (``u [..., B, H]``, ``k_a [d, H]``, ``a [..., B, d]``
+    with leading draw axes; flax's ``nn.LayerNorm``: variance E[z²] − E[z]², ε = 1e-6).
+
+    Each row's mean and second moment come from u's (one pass over ``[B, H]``) and the d-dimensional
+    action: E[z] = E[u] + a·E[k], E[z²] = E[u²] + 2 a·(u kᵀ)/H + aᵀ(k kᵀ/H)a.  D draws then cost one
+    elementwise pass over ``[D, B, H]`` instead of two reductions and the normalisation."""
+    H = u.shape[-1]
+    mean_u, sq_u = jnp.mean(u, -1), jnp.mean(u * u, -1)                       # [B]
+    cross = (u @ k_a.T) / H                                                   # [B, d]
+    gram = (k_a @ k_a.T) / H                                                  # [d, d]
+    mean = mean_u + a @ jnp.mean(k_a, -1)                                      # [..., B]
+    sq = sq_u + 2.0 * jnp.sum(a * cross, -1) + jnp.sum((a @ gram) * a, -1)
+    r = jax.lax.rsqrt(jnp.maximum(sq - mean * mean, 0.0) + eps)
+    return (u + a @ k_a - mean[..., None]) * r[..., None] * scale + bias
+
+
 class Critic(nn.Module):
     """``(obs [..., O], a [..., d]) -> Q [...]``: obs through the first layer, the action joins at the second."""
 
@@ -272,23 +316,28 @@ class Critic(nn.Module):
 
     @nn.compact
     def __call__(self, obs, action):
-        # Leading axes broadcast: obs [B, O] with actions [D, B, d] (D noise draws) gives Q [D, B],
-        # and the obs layer runs once for all the draws.
-        join = lambda x: jnp.concatenate(
-            [jnp.broadcast_to(x, jnp.broadcast_shapes(x.shape[:-1], action.shape[:-1]) + x.shape[-1:]),
-             jnp.broadcast_to(action, jnp.broadcast_shapes(x.shape[:-1], action.shape[:-1]) + action.shape[-1:])],
-            axis=-1)
+        # Leading axes broadcast: obs [B, O] with actions [D, B, d] (D noise draws) gives Q [D, B]; the obs
+        # layer, and the obs part of the join layer and of its layer norm, run once for all the draws.
+        out_init = dict(kernel_init=_shift(nn.initializers.uniform(6e-3)), bias_init=_shift(nn.initializers.uniform(6e-3)))
+        d = action.shape[-1]
         x = obs
         for i, h in enumerate(self.hidden):
-            if i == 1:
-                x = join(x)
-            x = nn.Dense(h)(x)
-            x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)
+            if i != 1:
+                x = nn.Dense(h, name=f"Dense_{i}")(x)
+                x = nn.LayerNorm(name=f"LayerNorm_{i}")(x) if self.layer_norm else x
+            else:
+                u, k_a = JoinDense(h, name="Dense_1")(x, d)
+                if not self.layer_norm:
+                    x = u + action @ k_a
+                elif action.ndim > u.ndim:  # draws sharing each u: the norm's statistics from u's
+                    x = join_layer_norm(u, k_a, action, *_Affine(name="LayerNorm_1")(h))
+                else:
+                    x = nn.LayerNorm(name="LayerNorm_1")(u + action @ k_a)
+            x = nn.relu(x)
         if len(self.hidden) == 1:
-            x = join(x)
-        out = nn.Dense(1, kernel_init=_shift(nn.initializers.uniform(6e-3)),
-                       bias_init=_shift(nn.initializers.uniform(6e-3)), name="out")(x)
-        return out[..., 0]
+            u, k_a = JoinDense(1, name="out", **out_init)(x, d)
+            return (u + action @ k_a)[..., 0]
+        return nn.Dense(1, name="out", **out_init)(x)[..., 0]
 
 
 def networks(cfg: DDPGConfig) -> tuple[Actor, Critic]:
