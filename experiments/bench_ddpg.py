@@ -15,15 +15,15 @@ At 1, 10, 100 and 300 agents (one env each, vmapped), for the same number of env
 
 The shared setting: 64-64 ReLU actor and critic without layer norm, observation normalisation,
 batch 64, buffer 10,000, 250 uniform-action warm-up steps, then one gradient step per env step, τ 0.01,
-Gaussian noise 0.2, Adam 1e-3 for both nets, no critic L2.  Each env's default Brax backend
-(``generalized`` for InvertedPendulum, ``spring`` otherwise; ``--backend`` for another).  Writes
+Gaussian noise 0.2, Adam 1e-3 for both nets, no critic L2.  Each env's default backend
+(``ecjax.envs.control.default_backend``; ``--backend`` for another: rejax needs one of Brax's).  Writes
 ``results/bench_ddpg/benchmark.json`` and ``scaling.png`` (``--name`` picks the sub-folder).
 
     python experiments/bench_ddpg.py --rejax-python .venv-rejax/bin/python
     # what results/bench_ddpg/ holds: one env per core, both libraries pinned alike
     taskset -c 0 python experiments/bench_ddpg.py --envs inverted_pendulum --name bench_ddpg/inverted_pendulum \
         --rejax-python .venv-rejax/bin/python &
-    taskset -c 1 python experiments/bench_ddpg.py --envs halfcheetah --name bench_ddpg/halfcheetah \
+    taskset -c 1 python experiments/bench_ddpg.py --envs halfcheetah --backend spring --name bench_ddpg/halfcheetah \
         --rejax-python .venv-rejax/bin/python
 """
 
@@ -167,6 +167,11 @@ def main(argv=None):
         p.error(f"argument --buffer-size must be >= the batch (64); got {a.buffer_size}")
     if a.rejax_python is not None and not Path(a.rejax_python).exists():
         p.error(f"argument --rejax-python: no such file {a.rejax_python}")
+    brax_backends = [b for b in control.BACKENDS if b != "mujoco"]
+    native = [e for e in a.envs if (a.backend or control.default_backend(e)) not in brax_backends]
+    if a.rejax_python is not None and native:
+        p.error(f"argument --backend: rejax steps Brax's backends only ({', '.join(brax_backends)}), and "
+                f"{native} would run on {a.backend or 'its default, native MuJoCo'}; pass --backend spring")
 
     t0 = time.perf_counter()
     out = {"settings": vars(a), "envs": {}}

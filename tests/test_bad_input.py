@@ -197,6 +197,8 @@ SCRIPTS = [
     ("bench_tabular", ["--batch-size", "1"], "--batch-size"),
     ("bench_ddqn", ["--steps", "500"], "--steps"),
     ("bench_ddpg", ["--backend", "physx"], "--backend"),
+    ("bench_ddpg", ["--envs", "halfcheetah", "--rejax-python", sys.executable], "--backend"),  # rejax: Brax only
+    ("bench_layer_norm", ["--rows", "0"], "--rows"),
     ("bench_scaling", ["--families", "nope"], "--families"),
     ("bench_scaling", ["--tabular-agents", "0"], "--tabular-agents"),
     ("bench_memory", ["--agents", "1"], "--agents"),
