@@ -163,11 +163,14 @@ def test_two_forced_devices_and_two_processes_give_the_same_bits(fam, spmd):
     else:
         # XLA compiles a program partitioned over devices a little differently from a one-device program
         # (e.g. a reduction's order): the same agents, to float rounding, until training amplifies it.
-        # DDQN here happens to stay bitwise, DDPG drifts from its second block on.
+        # DDQN here happens to stay bitwise, DDPG drifts from its second block on.  Within 1% of each curve's
+        # scale: a relative tolerance alone fails on returns near zero (DDPG's -0.0147 against -0.0145, on a
+        # curve whose other agents score -0.5).
         for k, v in one.items():
             assert runs["devices"][k].shape == v.shape, k
             if v.dtype.kind == "f" and v.ndim == 2:
-                np.testing.assert_allclose(runs["devices"][k][:, 0], v[:, 0], rtol=1e-2, err_msg=f"{fam}: {k}")
+                np.testing.assert_allclose(runs["devices"][k][:, 0], v[:, 0], rtol=1e-2,
+                                           atol=1e-2 * float(np.nanmax(np.abs(v[:, 0]))), err_msg=f"{fam}: {k}")
 
 
 @pytest.mark.slow
