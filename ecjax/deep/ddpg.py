@@ -318,7 +318,8 @@ class Critic(nn.Module):
     def __call__(self, obs, action):
         # Leading axes broadcast: obs [B, O] with actions [D, B, d] (D noise draws) gives Q [D, B]; the obs
         # layer, and the obs part of the join layer and of its layer norm, run once for all the draws.
-        out_init = dict(kernel_init=_shift(nn.initializers.uniform(6e-3)), bias_init=_shift(nn.initializers.uniform(6e-3)))
+        near_zero = _shift(nn.initializers.uniform(6e-3))
+        out_init = dict(kernel_init=near_zero, bias_init=near_zero)
         d = action.shape[-1]
         x = obs
         for i, h in enumerate(self.hidden):
