@@ -483,7 +483,7 @@ def main(argv=None):
     rec = {"benchmark": "XLA:CPU matmul GFLOP/s at the deep learners' shapes, per XLA_FLAGS variant",
            "command": " ".join(["python", "experiments/bench_ceiling.py", *(argv if argv is not None else sys.argv[1:])]),
            "settings": {k: v for k, v in vars(a).items() if k != "phase"}, "loadavg_start": os.getloadavg(),
-           "cpu": _cpu_name(), "cpu_affinity": sorted(os.sched_getaffinity(0)),
+           "cpu": cpu_name(), "cpu_affinity": sorted(os.sched_getaffinity(0)),
            "variants": [run_worker(a, "kernels", f, agents=None if not f else a.variant_agents) for f in ["", *flags]]}
     base = rec["variants"][0]
     if not base.get("kernels"):
@@ -524,7 +524,8 @@ def main(argv=None):
     print(f"written to {out}/ceiling.json and ceiling.md in {rec['wall_s']:.0f}s", file=sys.stderr)
 
 
-def _cpu_name() -> str:
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), or ``"unknown"``."""
     try:
         return next(s.split(":", 1)[1].strip() for s in Path("/proc/cpuinfo").read_text().splitlines()
                     if s.startswith("model name"))

@@ -33,6 +33,7 @@ from pathlib import Path
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from bench_ceiling import cpu_name
 
 VARIANTS = ("", "--xla_cpu_experimental_ynn_fusion_type=-reduce,-eltwise",
             "--xla_cpu_experimental_ynn_fusion_type=-dot,-reduce,-eltwise")
@@ -105,7 +106,8 @@ def worker(a) -> dict:
 
 def markdown(rec) -> str:
     lines = ["# Layer norm on XLA:CPU at σ-DDPG's shapes", "",
-             f"{_cpu()} ({rec['device']['cpu_count']} cores), jax {rec['versions']['jax']}.  One 64-wide hidden layer, forward + backward + SGD, "
+             f"{cpu_name()} ({rec['device']['cpu_count']} cores), jax {rec['versions']['jax']}.  One 64-wide hidden "
+             "layer, forward + backward + SGD, "
              "vmapped over agents; µs per step (minimum of the interleaved repeats) and the speed with the norm as a "
              "fraction of the speed without (`none / norm`).", "",
              "| XLA_FLAGS | agents × rows | none µs | flax LayerNorm µs (fraction) | custom-VJP norm µs (fraction) |",
@@ -117,13 +119,6 @@ def markdown(rec) -> str:
                          f"{us['custom_vjp']:.1f} ({fr['custom_vjp']:.2f}) |")
     lines += ["", "    python experiments/bench_layer_norm.py", ""]
     return "\n".join(lines)
-
-
-def _cpu() -> str:
-    try:
-        return next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
-    except (OSError, StopIteration):
-        return "CPU"
 
 
 def main(argv=None):

@@ -85,8 +85,9 @@ def test_gaussian_bias_bound_holds(seed):
     emp_r, emp_p = bounds.empirical_action_lipschitz(cmdp, grid)
     assert emp_r <= L_r + 1e-9 and emp_p <= L_p + 1e-9
     # one compiled solve for σ = 0 and the grid (eager, the solver's loops dispatch op by op)
-    v_all = jax.jit(jax.vmap(lambda s: sg.sigma_optimal(cmdp, grid, s).v))(jnp.array([0.0, 0.05, 0.1, 0.3, 0.6]))
-    v_star, v_sig, sigmas = v_all[0], v_all[1:], jnp.array([0.05, 0.1, 0.3, 0.6])
+    sigmas = jnp.array([0.05, 0.1, 0.3, 0.6])
+    v_all = jax.jit(jax.vmap(lambda s: sg.sigma_optimal(cmdp, grid, s).v))(jnp.concatenate([jnp.zeros(1), sigmas]))
+    v_star, v_sig = v_all[0], v_all[1:]
     gaps = jnp.max(jnp.abs(v_star - v_sig), -1)
     bound = jax.vmap(lambda s: bounds.sigma_bias_bound(L_r, L_p, 1.0, cmdp.gamma, s))(sigmas)
     assert np.all(np.asarray(gaps) <= np.asarray(bound))
