@@ -1,5 +1,6 @@
 """Test configuration: the exact engine is checked in float64."""
 
+import os
 import tempfile
 
 import jax
@@ -15,6 +16,15 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 # The suite runs on one CPU device (tests that need several start their own processes): JAX's backend is
 # started here, so that nothing run in-process (ecjax's CLI calls ecjax.host.use_all_cores) can change it.
 jax.devices()
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: one worker per core this process may use, at most 4 (``PYTEST_XDIST_AUTO_NUM_WORKERS`` still
+    overrides).  Each worker is a JAX process with its own compiled programs, and beyond a few workers the suite is
+    bound by its longest file, not by cores."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None  # xdist's own hook reads it
+    return max(1, min(4, len(os.sched_getaffinity(0))))
 
 
 @pytest.fixture
