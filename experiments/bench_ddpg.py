@@ -4,9 +4,10 @@ At 1, 10, 100 and 300 agents (one env each, vmapped), for the same number of env
 
 1. ecjax end to end (``jit(vmap(ddpg.train))``), plain DDPG in the shared setting below;
 2. its parts alone, vmapped the same way: the env stepping with random actions (the learner's own
-   env step) and the network update on a fixed batch (critic target, critic and actor gradients,
-   Adam, soft targets; as many as the run takes).  What the end-to-end run spends beyond their sum
-   is the buffer, the exploration, the observation statistics and the bookkeeping;
+   env step) and the learner's update (a batch sampled from a buffer of random transitions, critic
+   target, critic and actor gradients, Adam, soft targets; as many as the run takes).  What the
+   end-to-end run spends beyond their sum is the acting (actor, noise, buffer writes, observation
+   statistics, resets) and the bookkeeping;
 3. rejax 0.1.3's TD3 set up as DDPG (``bench_ddpg_rejax.py``, in its own virtual environment, given
    with ``--rejax-python``): same env, backend, steps, agents, batch, buffer and warm-up;
 4. ecjax in the paper's setting (layer norm, critic L2, actor 1e-4), DDPG and Expected σ-DDPG
@@ -17,7 +18,8 @@ The shared setting: 64-64 ReLU actor and critic without layer norm, observation 
 batch 64, buffer 10,000, 250 uniform-action warm-up steps, then one gradient step per env step, τ 0.01,
 Gaussian noise 0.2, Adam 1e-3 for both nets, no critic L2.  Each env's default backend
 (``ecjax.envs.control.default_backend``; ``--backend`` for another: rejax needs one of Brax's).  Writes
-``results/bench_ddpg/benchmark.json`` and ``scaling.png`` (``--name`` picks the sub-folder).
+``results/bench_ddpg/benchmark.json`` and ``scaling.png`` (``--name`` picks the sub-folder).  Every time is
+the fastest of ``--repeats`` calls after an untimed one (``_timing.py``; rejax's alike).
 
     python experiments/bench_ddpg.py --rejax-python .venv-rejax/bin/python
     # what results/bench_ddpg/ holds: one env per core, both libraries pinned alike
@@ -39,7 +41,10 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from ecjax.deep import ddpg
+from _timing import random_rows, timed
+
+from ecjax import _random
+from ecjax.deep import ddpg, replay
 from ecjax.envs import control
 from ecjax.sweeps.store import provenance, save_json
 
@@ -54,27 +59,22 @@ def configs(env: str, backend: str, steps: int, learning_starts: int, buffer_siz
     return shared, paper
 
 
-def timed(fn, *args) -> tuple[float, float]:
-    """(run seconds, compile seconds) of one call; compiled ahead of time, so nothing can recompile."""
-    t = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    c = time.perf_counter() - t
-    t = time.perf_counter()
-    jax.block_until_ready(compiled(*args))
-    return time.perf_counter() - t, c
-
-
-def end_to_end(cfg, n: int) -> tuple[float, float]:
+def end_to_end(cfg, n: int, repeats: int) -> tuple[float, float]:
     """``jit(vmap(train))`` over n agents' keys, as research code (and rejax's benchmark) calls it."""
-    return timed(jax.vmap(ddpg.train, in_axes=(None, 0)), cfg, jax.random.split(jax.random.key(0), n))
+    return timed(jax.vmap(ddpg.train, in_axes=(None, 0)), cfg, jax.random.split(jax.random.key(0), n),
+                 repeats=repeats)
 
 
-def parts(cfg, n: int) -> dict[str, float]:
-    """Seconds for the env stepping alone and the network updates alone (n agents vmapped)."""
+def parts(cfg, n: int, repeats: int) -> dict[str, float]:
+    """Seconds for the env stepping alone and the network updates alone (n agents vmapped), each as the learner
+    runs it: its random numbers (``_random.fast``, as ``train`` wraps its key), and its ``update`` (a batch
+    sampled from the buffer, the critic target, the critic and actor gradients, Adam, the soft targets) on a
+    buffer holding as many random transitions as the run stores, so that no batch is loop-invariant."""
     T = cfg.num_steps
     keys = jax.random.split(jax.random.key(0), n)
 
     def env_only(key):
+        key = _random.fast(key)
         ts = ddpg.init(cfg, key)
 
         def body(c, k):
@@ -88,27 +88,20 @@ def parts(cfg, n: int) -> dict[str, float]:
         # otherwise drop the physics from the loop as dead code.
         return r.sum() + st.obs.sum()
 
-    n_updates = T - cfg.learning_starts
-
     def update_only(key):
+        k_fill, key = jax.random.split(_random.fast(key))
         ts = ddpg.init(cfg, key)
-        k = jax.random.split(key, 4)
-        O, d, B = cfg.obs_size, cfg.action_size, cfg.batch_size
-        batch = {"obs": jax.random.normal(k[0], (B, O)), "action": jax.random.uniform(k[1], (B, d), minval=-1, maxval=1),
-                 "reward": jax.random.normal(k[2], (B,)), "next_obs": jax.random.normal(k[3], (B, O)),
-                 "terminated": jnp.zeros(B, bool), "noise": jnp.zeros((B, d))}
-
-        def body(ts, i):
-            kk = jax.random.fold_in(key, i)
-            return ddpg.learn(cfg, ts, batch, kk, kk)[0], None
-
-        ts, _ = jax.lax.scan(body, ts, jnp.arange(n_updates))
+        rows = min(T * cfg.num_envs, cfg.buffer_size)
+        ts = ts.replace(buffer=replay.add(ts.buffer, random_rows(ts.buffer.data, k_fill, rows)))
+        ts, _ = jax.lax.scan(lambda ts, i: (ddpg.update(cfg, ts, jax.random.fold_in(key, i))[0], None), ts,
+                             jnp.arange(T - cfg.learning_starts))
         return jax.tree.leaves(ts.actor)[0].sum()
 
-    return {name: timed(jax.vmap(f), keys)[0] for name, f in (("env", env_only), ("update", update_only))}
+    return {name: timed(jax.vmap(f), keys, repeats=repeats)[0] for name, f in (("env", env_only),
+                                                                                ("update", update_only))}
 
 
-def backend_rates(env: str, n_envs: int = 64, steps: int = 500) -> dict[str, float]:
+def backend_rates(env: str, repeats: int, n_envs: int = 64, steps: int = 500) -> dict[str, float]:
     """Env steps per second of each Brax backend, ``n_envs`` batched envs, random actions: the
     figures behind the per-env default backend."""
     rates = {}
@@ -126,14 +119,15 @@ def backend_rates(env: str, n_envs: int = 64, steps: int = 500) -> dict[str, flo
             st, r = jax.lax.scan(body, st, jax.random.split(key, steps))
             return r.sum() + st.obs.sum()  # the final state too, or XLA may drop constant-reward physics
 
-        rates[backend] = n_envs * steps / timed(run, jax.random.key(0))[0]
+        rates[backend] = n_envs * steps / timed(run, jax.random.key(0), repeats=repeats)[0]
     return rates
 
 
-def rejax_rates(python: str, env: str, backend: str, agents, steps, learning_starts, buffer_size) -> dict:
+def rejax_rates(python: str, env: str, backend: str, agents, steps, learning_starts, buffer_size,
+                repeats: int) -> dict:
     cmd = [python, str(Path(__file__).with_name("bench_ddpg_rejax.py")), "--env", env, "--backend", backend,
            "--agents", *map(str, agents), "--steps", str(steps), "--learning-starts", str(learning_starts),
-           "--buffer-size", str(buffer_size)]
+           "--buffer-size", str(buffer_size), "--repeats", str(repeats)]
     done = subprocess.run(cmd, capture_output=True, text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -150,6 +144,7 @@ def main(argv=None):
     p.add_argument("--rejax-python", default=None, help="python of a virtual environment with rejax 0.1.3 and brax")
     p.add_argument("--backends", action=argparse.BooleanOptionalAction, default=True,
                    help="also time every Brax backend's env stepping (64 envs, random actions)")
+    p.add_argument("--repeats", type=int, default=2, help="timed calls after an untimed one; the fastest counts")
     p.add_argument("--out", default="results")
     p.add_argument("--name", default="bench_ddpg", help="results sub-folder (may be nested, e.g. bench_ddpg/hc)")
     a = p.parse_args(argv)
@@ -161,6 +156,8 @@ def main(argv=None):
     if a.steps <= a.learning_starts or a.learning_starts < 64:
         p.error(f"arguments --steps and --learning-starts: need steps > learning_starts >= 64; got {a.steps}, "
                 f"{a.learning_starts}")
+    if a.repeats < 1:
+        p.error(f"argument --repeats must be >= 1; got {a.repeats}")
     if min(a.agents + a.paper_agents) < 1:
         p.error("arguments --agents and --paper-agents must be >= 1")
     if a.buffer_size < 64:
@@ -180,8 +177,8 @@ def main(argv=None):
         shared, paper = configs(env, backend, a.steps, a.learning_starts, a.buffer_size)
         rows = {}
         for n in a.agents:
-            e2e, comp = end_to_end(shared, n)
-            pt = parts(shared, n)
+            e2e, comp = end_to_end(shared, n, a.repeats)
+            pt = parts(shared, n, a.repeats)
             rows[str(n)] = {
                 "ecjax_agent_steps_per_s": n * a.steps / e2e, "ecjax_compile_s": comp,
                 "env_alone_steps_per_s": n * a.steps / pt["env"],
@@ -191,11 +188,12 @@ def main(argv=None):
             print(env, n, json.dumps(rows[str(n)]), flush=True)
         for n in a.paper_agents:
             for c, cfg in paper.items():
-                e2e, comp = end_to_end(cfg, n)
+                e2e, comp = end_to_end(cfg, n, a.repeats)
                 rows.setdefault(str(n), {})[f"paper_{c}_agent_steps_per_s"] = n * a.steps / e2e
                 print(env, n, c, f"{n * a.steps / e2e:.0f} agent-steps/s (paper setting)", flush=True)
         if a.rejax_python:
-            rj = rejax_rates(a.rejax_python, env, backend, a.agents, a.steps, a.learning_starts, a.buffer_size)
+            rj = rejax_rates(a.rejax_python, env, backend, a.agents, a.steps, a.learning_starts, a.buffer_size,
+                             a.repeats)
             out.setdefault("rejax_versions", rj["versions"])
             for n in a.agents:
                 r = rows[str(n)]
@@ -207,7 +205,7 @@ def main(argv=None):
         out["envs"][env] = rows
         out.setdefault("backend", {})[env] = backend
         if a.backends:
-            out.setdefault("backends_64_envs_steps_per_s", {})[env] = backend_rates(env)
+            out.setdefault("backends_64_envs_steps_per_s", {})[env] = backend_rates(env, a.repeats)
             print(env, "backends (64 envs):", out["backends_64_envs_steps_per_s"][env], flush=True)
     out["wall_s"] = time.perf_counter() - t0
     out["cpu_affinity"] = sorted(os.sched_getaffinity(0))

@@ -22,7 +22,7 @@ import argparse
 import json
 
 import jax.numpy as jnp
-from _rejax_timing import time_agents
+from _timing import time_agents
 
 
 def main(argv=None):
@@ -33,7 +33,10 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=1_000)
     p.add_argument("--learning-starts", type=int, default=250)
     p.add_argument("--buffer-size", type=int, default=10_000)
+    p.add_argument("--repeats", type=int, default=2, help="timed calls after an untimed one; the fastest counts")
     a = p.parse_args(argv)
+    if a.repeats < 1:
+        p.error(f"argument --repeats must be >= 1; got {a.repeats}")
     if a.steps <= a.learning_starts or min(a.agents) < 1:
         p.error("--steps must exceed --learning-starts and --agents must be >= 1")
     from rejax import TD3
@@ -48,7 +51,7 @@ def main(argv=None):
     algo = algo.replace(eval_callback=lambda algo, ts, rng: jnp.zeros(()))
     out = {"library": "rejax 0.1.3", "env": a.env, "backend": a.backend, "steps": a.steps,
            "agent_steps_per_s": {}, "compile_s": {}}
-    time_agents(algo, a.agents, a.steps, out)
+    time_agents(algo, a.agents, a.steps, out, a.repeats)
     print(json.dumps(out))
 
 

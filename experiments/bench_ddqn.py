@@ -4,13 +4,15 @@ At 1, 8, 32 and 128 agents (one env each, vmapped by ``sweep``), for the same nu
 
 1. ecjax end to end (``sweep(ddqn.train, ...)``, Expected α-DDQN, the most expensive target);
 2. its parts alone, vmapped the same way: the env stepping with random actions, the acting
-   forward pass, and the gradient steps on a fixed batch (as many as the run takes).  What the
-   end-to-end run spends beyond their sum is the buffer, the exploration and the bookkeeping;
+   forward pass, and the learner's update (a batch sampled from a buffer of random transitions,
+   the gradient step, the target sync; as many as the run takes).  What the end-to-end run spends
+   beyond their sum is the buffer writes, the exploration and the bookkeeping;
 3. rejax 0.1.3's DQN with double Q (``bench_ddqn_rejax.py``, in its own virtual environment,
    given with ``--rejax-python``), with the same game, network, steps and agents.
 
 The shared setting is rejax's shape of DQN: MLP (64, 64) ReLU on the flattened frame, one gradient
 step per env step, batch 32, buffer 10,000, 1,000 warm-up steps, target period 1,000, Adam 1e-4.
+Every time is the fastest of ``--repeats`` calls after an untimed one (``_timing.py``; rejax's alike).
 ecjax's paper setting (MinAtar's convolutional network, one update per 4 env steps) is measured
 too, end to end.  Writes ``results/bench_ddqn/benchmark.json`` and ``scaling.png``.
 
@@ -22,13 +24,15 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
-from ecjax.deep import ddqn
+from _timing import random_rows, timed
+
+from ecjax import _random
+from ecjax.deep import ddqn, replay
 from ecjax.sweeps.store import provenance, save_json
 
 GAME = "Breakout-MinAtar"
@@ -43,31 +47,27 @@ def configs(steps: int):
     return shared, paper
 
 
-def timed(fn, *args) -> float:
-    """Run time of one call, compilation excluded (compiled ahead of time: nothing can recompile)."""
-    compiled = jax.jit(fn).lower(*args).compile()
-    t = time.perf_counter()
-    jax.block_until_ready(compiled(*args))
-    return time.perf_counter() - t
-
-
-def end_to_end(cfg, n: int) -> float:
+def end_to_end(cfg, n: int, repeats: int) -> float:
     """``jit(vmap(train))`` over n agents' keys, as research code (and rejax's benchmark) calls it.
 
     (``sweep`` runs the same function; it pads a lone agent to two for bitwise reproducibility,
     which would double the n = 1 figure's work.)
     """
     keys = jax.random.split(jax.random.key(0), n)
-    return timed(jax.vmap(ddqn.train, in_axes=(None, 0)), cfg, keys)
+    return timed(jax.vmap(ddqn.train, in_axes=(None, 0)), cfg, keys, repeats=repeats)[0]
 
 
-def parts(cfg, n: int) -> dict[str, float]:
-    """Seconds for the env alone, the acting forward passes alone, the updates alone (n agents vmapped)."""
+def parts(cfg, n: int, repeats: int) -> dict[str, float]:
+    """Seconds for the env alone, the acting forward passes alone, the updates alone (n agents vmapped), each as
+    the learner runs it: its random numbers (``_random.fast``, as ``train`` wraps its key), and its ``update``
+    (a batch sampled from the buffer, the double-Q targets, the gradient step, the target sync) on a buffer
+    holding as many random transitions as the run stores, so that no batch is loop-invariant."""
     T = cfg.num_steps
     net = ddqn.network(cfg)
     keys = jax.random.split(jax.random.key(0), n)
 
     def env_only(key):  # the learner's own env step (num_envs envs per agent), random actions
+        key = _random.fast(key)
         st = ddqn.init(cfg, net, key).env_state
 
         def body(st, k):
@@ -79,28 +79,28 @@ def parts(cfg, n: int) -> dict[str, float]:
         return jax.lax.scan(body, st, jax.random.split(key, T))[1].sum()
 
     def forward_only(key):
+        key = _random.fast(key)
         ts = ddqn.init(cfg, net, key)
         obs = jax.random.bernoulli(key, 0.1, (T, 1, *ts.obs.shape[1:])).astype(jnp.float32)
         return jax.lax.scan(lambda c, o: (c, jnp.argmax(net.apply(ts.params, o), -1)), 0, obs)[1].sum()
 
-    n_updates = (T - cfg.learning_starts) // cfg.train_every
+    unit = cfg.train_every * cfg.num_envs
+    n_updates = (T - cfg.learning_starts) // unit
 
     def update_only(key):
+        k_fill, key = jax.random.split(_random.fast(key))
         ts = ddqn.init(cfg, net, key)
-        batch = jax.tree.map(lambda d: d[: cfg.batch_size], ts.buffer.data)
-        opt = ddqn.optimizer(cfg)
+        rows = min(T * cfg.num_envs, cfg.buffer_size)
+        fill = random_rows(ts.buffer.data, k_fill, rows, int_high=cfg.num_actions)
+        ts = ts.replace(buffer=replay.add(ts.buffer, fill))
 
-        def body(c, _):
-            params, opt_state = c
-            y = ddqn.td_targets(cfg, net, params, ts.target_params, batch)
-            grads = jax.grad(lambda p: ddqn.loss_fn(cfg, net, p, ts.target_params, batch, y)[0])(params)
-            upd, opt_state = opt.update(grads, opt_state, params)
-            return (jax.tree.map(lambda p, u: p + u, params, upd), opt_state), None
+        def body(ts, i):
+            return ddqn.update(cfg, net, ts, jax.random.fold_in(key, i), cfg.learning_starts + (i + 1) * unit)[0], None
 
-        (params, _), _ = jax.lax.scan(body, (ts.params, ts.opt_state), None, length=n_updates)
-        return jax.tree.leaves(params)[0].sum()
+        ts, _ = jax.lax.scan(body, ts, jnp.arange(n_updates))
+        return jax.tree.leaves(ts.params)[0].sum()
 
-    return {name: timed(jax.vmap(f), keys) for name, f in
+    return {name: timed(jax.vmap(f), keys, repeats=repeats)[0] for name, f in
             (("env", env_only), ("forward", forward_only), ("update", update_only))}
 
 
@@ -109,21 +109,24 @@ def main(argv=None):
     p.add_argument("--agents", type=int, nargs="+", default=[1, 8, 32, 128])
     p.add_argument("--steps", type=int, default=5_000, help="env steps per agent (> 1,000 warm-up steps)")
     p.add_argument("--rejax-python", default=None, help="python of a virtual environment with rejax 0.1.3")
+    p.add_argument("--repeats", type=int, default=2, help="timed calls after an untimed one; the fastest counts")
     p.add_argument("--out", default="results")
     a = p.parse_args(argv)
     if a.steps <= 1_000 or a.steps % 10:
         p.error(f"argument --steps must be > 1000 and a multiple of 10; got {a.steps}")
     if min(a.agents) < 1:
         p.error("argument --agents must be >= 1")
+    if a.repeats < 1:
+        p.error(f"argument --repeats must be >= 1; got {a.repeats}")
     if a.rejax_python is not None and not Path(a.rejax_python).exists():
         p.error(f"argument --rejax-python: no such file {a.rejax_python}")
     shared, paper = configs(a.steps)
 
     rows = {}
     for n in a.agents:
-        t_e2e = end_to_end(shared, n)
-        t_paper = end_to_end(paper, n)
-        pt = parts(shared, n)
+        t_e2e = end_to_end(shared, n, a.repeats)
+        t_paper = end_to_end(paper, n, a.repeats)
+        pt = parts(shared, n, a.repeats)
         overhead = 1.0 - sum(pt.values()) / t_e2e
         rows[str(n)] = {
             "ecjax_shared_setting": n * a.steps / t_e2e,
@@ -140,7 +143,7 @@ def main(argv=None):
     rejax = None
     if a.rejax_python:
         cmd = [a.rejax_python, str(Path(__file__).with_name("bench_ddqn_rejax.py")), "--steps", str(a.steps),
-               "--agents", *map(str, a.agents)]
+               "--agents", *map(str, a.agents), "--repeats", str(a.repeats)]
         proc = subprocess.run(cmd, capture_output=True, text=True, check=True)
         rejax = json.loads(proc.stdout.strip().splitlines()[-1])
         for n in a.agents:
@@ -152,7 +155,7 @@ def main(argv=None):
     out = Path(a.out) / "bench_ddqn"
     record = {
         "benchmark": "alpha-DDQN on Breakout-MinAtar: agent-env-steps per second",
-        "steps_per_agent": a.steps, "agents": a.agents, "rows": rows,
+        "steps_per_agent": a.steps, "agents": a.agents, "repeats": a.repeats, "rows": rows,
         "shared_setting": "MLP (64, 64) ReLU, 1 update per env step, batch 32, buffer 10k, warm-up 1k, target 1k",
         "paper_setting": "MinAtar conv net (16 ch, 128 units), 1 update per 4 env steps, otherwise the same",
         "targets": {"overhead_share_below": 0.2, "ecjax_over_rejax_at_least": 2.0},

@@ -19,14 +19,17 @@ import argparse
 import json
 
 import jax.numpy as jnp
-from _rejax_timing import time_agents
+from _timing import time_agents
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--agents", type=int, nargs="+", default=[1, 8, 32, 128])
     p.add_argument("--steps", type=int, default=5_000)
+    p.add_argument("--repeats", type=int, default=2, help="timed calls after an untimed one; the fastest counts")
     a = p.parse_args(argv)
+    if a.repeats < 1:
+        p.error(f"argument --repeats must be >= 1; got {a.repeats}")
     if a.steps < 1_001 or min(a.agents) < 1:
         p.error("--steps must exceed the 1,000 warm-up steps and --agents must be >= 1")
     from rejax import DQN
@@ -39,7 +42,7 @@ def main(argv=None):
     )
     algo = algo.replace(eval_callback=lambda algo, ts, rng: jnp.zeros(()))
     out = {"library": "rejax 0.1.3", "steps": a.steps, "agent_steps_per_s": {}, "compile_s": {}}
-    time_agents(algo, a.agents, a.steps, out)
+    time_agents(algo, a.agents, a.steps, out, a.repeats)
     print(json.dumps(out))
 
 

@@ -1,0 +1,67 @@
+"""Timing shared by the benchmarks: ecjax's and the rejax baselines' (``bench_*_rejax.py``, which run in their own
+virtual environment without ecjax: this module needs only jax and numpy).
+
+Every figure is a compiled program's run time: compiled ahead of time (nothing can recompile), one untimed call
+first (the first call of a program pays for its buffers' first touch and the thread pool's start), then the fastest
+of ``repeats`` calls.  Both libraries are timed by the same function.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import numpy as np
+
+
+def check_repeats(repeats: int) -> None:
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"argument 'repeats' must be an int >= 1; got {repeats!r}")
+
+
+def timed(fn, *args, repeats: int = 2) -> tuple[float, float]:
+    """``(run seconds, compile seconds)`` of ``jax.jit(fn)(*args)``: the fastest of ``repeats`` calls after one
+    untimed call."""
+    check_repeats(repeats)
+    t = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t
+    jax.block_until_ready(compiled(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        best = min(best, time.perf_counter() - t)
+    return best, compile_s
+
+
+def time_agents(algo, agents, steps: int, out: dict, repeats: int = 2) -> dict:
+    """rejax: ``jit(vmap(algo.train))`` at each agent count; fills ``out["compile_s"]`` and
+    ``out["agent_steps_per_s"]`` per agent count, adds versions."""
+    out.setdefault("agent_steps_per_s", {})
+    out.setdefault("compile_s", {})
+    for n in agents:
+        run_s, out["compile_s"][str(n)] = timed(jax.vmap(algo.train), jax.random.split(jax.random.key(0), n),
+                                                repeats=repeats)
+        out["agent_steps_per_s"][str(n)] = n * steps / run_s
+    out["versions"] = {"jax": jax.__version__, "numpy": np.__version__}
+    out["repeats"] = repeats
+    return out
+
+
+def random_rows(example, key, rows: int, int_high: int = 2):
+    """``rows`` random transitions shaped like a replay buffer's ``data`` (leaves ``[capacity, ...]``): floats
+    uniform in [-1, 1], booleans true 5% of the time, integers uniform in ``[0, int_high)``.  What an update alone
+    samples from, so that its batches vary from one update to the next as the learner's do."""
+    leaves, tree = jax.tree.flatten(example)
+    keys = jax.random.split(key, len(leaves))
+
+    def draw(k, x):
+        shape = (rows, *x.shape[1:])
+        if x.dtype == jax.numpy.bool_:
+            return jax.random.bernoulli(k, 0.05, shape)
+        if jax.numpy.issubdtype(x.dtype, jax.numpy.integer):
+            return jax.random.randint(k, shape, 0, int_high, x.dtype)
+        return jax.random.uniform(k, shape, x.dtype, -1.0, 1.0)
+
+    return jax.tree.unflatten(tree, [draw(k, x) for k, x in zip(keys, leaves)])
