@@ -196,7 +196,11 @@ SCRIPTS = [
     ("state_alpha_minatar", ["--steps", "1000", "--eval-every", "300"], "--eval-every"),
     ("bench_tabular", ["--batch-size", "1"], "--batch-size"),
     ("bench_ddqn", ["--steps", "500"], "--steps"),
+    ("bench_ddqn", ["--repeats", "0"], "--repeats"),
     ("bench_ddpg", ["--backend", "physx"], "--backend"),
+    ("bench_ddpg", ["--repeats", "0"], "--repeats"),
+    ("bench_ddpg_rejax", ["--repeats", "0"], "--repeats"),
+    ("bench_ddqn_rejax", ["--repeats", "0"], "--repeats"),
     ("bench_ddpg", ["--envs", "halfcheetah", "--rejax-python", sys.executable], "--backend"),  # rejax: Brax only
     ("bench_layer_norm", ["--rows", "0"], "--rows"),
     ("bench_scaling", ["--families", "nope"], "--families"),
