@@ -14,7 +14,8 @@
 
    Each kernel runs inside one jitted ``fori_loop`` (a dynamic trip count, so one compile; each
    iteration's weights get a negligible scalar from the previous iteration's output, so nothing is
-   hoisted; the data stay fixed, as in the update-alone timings below), warmed up twice, then timed
+   hoisted; the data stay fixed, where the update-alone timings below sample their batches as the
+   learner does), warmed up twice, then timed
    as the median of ``--repeats`` windows of at least ``--window`` seconds.
    GFLOP/s = 2·M·N·K summed over the kernel's matmuls (analytic, written beside each case) / seconds.
 2. The same kernels under each ``--xla-flags`` variant (candidate XLA:CPU options of jaxlib 0.10.2, whose
@@ -191,8 +192,8 @@ def cases(agents, dtypes):
 def _looped(fn, weights):
     """``(args, reps) -> scalar``: ``fn`` run ``reps`` times in one ``fori_loop``; each iteration adds a
     negligible scalar from the previous output to the weights (argument ``weights``), so no iteration can be
-    hoisted.  The data stay fixed, as in ``bench_ddpg``/``bench_ddqn``'s update alone (a fixed batch), so
-    XLA may hoist data-only work (a transposed copy of the batch) out of the loop in both."""
+    hoisted.  The data stay fixed, so XLA may hoist data-only work (a transposed copy of the batch) out of the
+    loop; ``bench_ddpg``/``bench_ddqn``'s update alone samples a new batch each update, as the learner does."""
 
     def run(args, reps):
         def body(_, c):
@@ -346,7 +347,7 @@ def update_alone(agents) -> dict:
         for n in agents:
             n_updates = max(250, 2000 // n)
             shared, _ = bench_ddpg.configs(env, control.default_backend(env), 250 + n_updates, 250, 10_000)
-            secs = bench_ddpg.parts(shared, n)["update"]
+            secs = bench_ddpg.parts(shared, n, repeats=2)["update"]
             keys = jax.random.split(jax.random.key(0), n)
             ts = jax.eval_shape(jax.vmap(lambda k: ddpg.init(shared, k)), keys)
             B, O, d = shared.batch_size, shared.obs_size, shared.action_size
@@ -363,7 +364,7 @@ def update_alone(agents) -> dict:
     for n in agents:
         n_updates = max(240, 2000 // n // 20 * 20)
         shared, _ = bench_ddqn.configs(1000 + n_updates)
-        secs = bench_ddqn.parts(shared, n)["update"]
+        secs = bench_ddqn.parts(shared, n, repeats=2)["update"]
         net = ddqn.network(shared)
         keys = jax.random.split(jax.random.key(0), n)
         ts = jax.eval_shape(jax.vmap(lambda k: ddqn.init(shared, net, k)), keys)
