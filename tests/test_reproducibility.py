@@ -169,8 +169,9 @@ def test_two_forced_devices_and_two_processes_give_the_same_bits(fam, spmd):
         for k, v in one.items():
             assert runs["devices"][k].shape == v.shape, k
             if v.dtype.kind == "f" and v.ndim == 2:
+                finite = np.abs(v[:, 0][np.isfinite(v[:, 0])])  # a curve NaN throughout compares NaN positions only
                 np.testing.assert_allclose(runs["devices"][k][:, 0], v[:, 0], rtol=1e-2,
-                                           atol=1e-2 * float(np.nanmax(np.abs(v[:, 0]))), err_msg=f"{fam}: {k}")
+                                           atol=1e-2 * float(finite.max(initial=0.0)), err_msg=f"{fam}: {k}")
 
 
 @pytest.mark.slow
