@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -58,9 +59,9 @@ def random_rows(example, key, rows: int, int_high: int = 2):
 
     def draw(k, x):
         shape = (rows, *x.shape[1:])
-        if x.dtype == jax.numpy.bool_:
+        if x.dtype == jnp.bool_:
             return jax.random.bernoulli(k, 0.05, shape)
-        if jax.numpy.issubdtype(x.dtype, jax.numpy.integer):
+        if jnp.issubdtype(x.dtype, jnp.integer):
             return jax.random.randint(k, shape, 0, int_high, x.dtype)
         return jax.random.uniform(k, shape, x.dtype, -1.0, 1.0)
 
