@@ -489,11 +489,14 @@ def cmd_rerun(args) -> int:
         if want.shape != got.shape or not np.array_equal(want, got, equal_nan=got.dtype.kind in "fc"):
             diff = np.nanmax(np.abs(want.astype(float) - got.astype(float))) if want.shape == got.shape else "shape"
             mismatches.append(f"{k} (max |Δ| {diff})")
-    now = provenance()
+    now, stored_device = provenance(), meta.get("device") or {}
     env_notes = []
     for what, old, new in (("package versions", meta.get("versions"), now["versions"]),
                            ("git commit", (meta.get("git") or {}).get("commit"), now["git"]["commit"]),
-                           ("device", (meta.get("device") or {}).get("devices"), now["device"]["devices"]),
+                           ("device", stored_device.get("devices"), now["device"]["devices"]),
+                           # XLA:CPU compiles for the host's instruction set (results before 2026-12-21 lack it)
+                           ("CPU model", stored_device.get("cpu_model", now["device"]["cpu_model"]),
+                            now["device"]["cpu_model"]),
                            ("process count", spec.get("processes", 1), 1)):
         if old != new:
             env_notes.append(f"{what} differ: stored {old}, now {new}")

@@ -21,7 +21,9 @@ A choice already made is kept: ``XLA_FLAGS=--xla_force_host_platform_device_coun
 from __future__ import annotations
 
 import os
+import platform
 import warnings
+from pathlib import Path
 
 import jax
 
@@ -38,6 +40,22 @@ def cpu_cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         return os.cpu_count() or 1
+
+
+def cpu_model(cpuinfo: str | os.PathLike = "/proc/cpuinfo") -> str:
+    """The CPU's model name (Linux's ``/proc/cpuinfo``; elsewhere ``platform.processor()``), or ``"unknown"``.
+
+    XLA:CPU compiles for the host's instruction set, so two CPU models can round one program differently:
+    results record the model beside the device.
+    """
+    try:
+        for line in Path(cpuinfo).read_text(errors="replace").splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and value.strip():
+                return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def _chosen_by_user() -> int | None:

@@ -59,6 +59,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ecjax.deep.networks import patches3x3
+from ecjax.host import cpu_model
 from ecjax.sweeps.store import provenance, save_json
 
 # Candidate XLA:CPU options of jaxlib 0.10.2 that may route a dot to another kernel library (the
@@ -484,7 +485,7 @@ def main(argv=None):
     rec = {"benchmark": "XLA:CPU matmul GFLOP/s at the deep learners' shapes, per XLA_FLAGS variant",
            "command": " ".join(["python", "experiments/bench_ceiling.py", *(argv if argv is not None else sys.argv[1:])]),
            "settings": {k: v for k, v in vars(a).items() if k != "phase"}, "loadavg_start": os.getloadavg(),
-           "cpu": cpu_name(), "cpu_affinity": sorted(os.sched_getaffinity(0)),
+           "cpu": cpu_model(), "cpu_affinity": sorted(os.sched_getaffinity(0)),
            "variants": [run_worker(a, "kernels", f, agents=None if not f else a.variant_agents) for f in ["", *flags]]}
     base = rec["variants"][0]
     if not base.get("kernels"):
@@ -523,15 +524,6 @@ def main(argv=None):
     save_json(rec, out / "ceiling.json")
     (out / "ceiling.md").write_text(markdown(rec))
     print(f"written to {out}/ceiling.json and ceiling.md in {rec['wall_s']:.0f}s", file=sys.stderr)
-
-
-def cpu_name() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), or ``"unknown"``."""
-    try:
-        return next(s.split(":", 1)[1].strip() for s in Path("/proc/cpuinfo").read_text().splitlines()
-                    if s.startswith("model name"))
-    except (OSError, StopIteration):
-        return "unknown"
 
 
 if __name__ == "__main__":

@@ -33,7 +33,6 @@ from pathlib import Path
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-from bench_ceiling import cpu_name
 
 VARIANTS = ("", "--xla_cpu_experimental_ynn_fusion_type=-reduce,-eltwise",
             "--xla_cpu_experimental_ynn_fusion_type=-dot,-reduce,-eltwise")
@@ -106,8 +105,8 @@ def worker(a) -> dict:
 
 def markdown(rec) -> str:
     lines = ["# Layer norm on XLA:CPU at σ-DDPG's shapes", "",
-             f"{cpu_name()} ({rec['device']['cpu_count']} cores), jax {rec['versions']['jax']}.  One 64-wide hidden "
-             "layer, forward + backward + SGD, "
+             f"{rec['device']['cpu_model']} ({rec['device']['cpu_count']} cores), jax {rec['versions']['jax']}.  "
+             "One 64-wide hidden layer, forward + backward + SGD, "
              "vmapped over agents; µs per step (minimum of the interleaved repeats) and the speed with the norm as a "
              "fraction of the speed without (`none / norm`).", "",
              "| XLA_FLAGS | agents × rows | none µs | flax LayerNorm µs (fraction) | custom-VJP norm µs (fraction) |",

@@ -43,6 +43,7 @@ import numpy as np
 from ecjax.deep import ddpg
 from ecjax.envs import control
 from ecjax.envs import mujoco as native
+from ecjax.host import cpu_model
 from ecjax.sweeps.store import provenance, save_json
 
 BRAX_BACKENDS = ("spring", "positional", "generalized", "mjx")
@@ -154,13 +155,8 @@ def learn_check(env: str, steps: int, seeds: int = 1) -> dict:
 
 
 def machine() -> dict:
-    info = {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count()}
-    try:
-        model = [ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")]
-        info["cpu_model"] = model[0] if model else None
-    except OSError:
-        info["cpu_model"] = None
-    return info
+    return {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
+            "cpu_model": cpu_model()}
 
 
 def markdown(res: dict) -> str:

@@ -1,5 +1,6 @@
 """ecjax.host: one host device per core, the user's own choice kept, and a warning when cores would idle."""
 
+import platform
 import subprocess
 import sys
 import warnings
@@ -9,7 +10,7 @@ import jax
 import pytest
 
 from ecjax import host
-from ecjax.sweeps import sweep
+from ecjax.sweeps import store, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 run_ = lambda c, k: jax.random.uniform(k)
@@ -53,3 +54,17 @@ def test_a_fresh_process_gets_one_device_per_core_and_the_sweep_uses_them():
     assert out.returncode == 0, out.stderr[-2000:]
     n, local, used, cores = map(int, out.stdout.split())
     assert (n, local, used) == (3, 3, 3) and cores >= 1
+
+
+def test_cpu_model_reads_the_model_name_and_falls_back_where_there_is_none(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nvendor_id\t: Made Up\nmodel name\t: Made Up CPU 9000 @ 3.0GHz\nflags\t: fpu\n")
+    assert host.cpu_model(info) == "Made Up CPU 9000 @ 3.0GHz"
+    info.write_text("processor\t: 0\nmodel name\t:  \n")  # present but empty: not a model
+    assert host.cpu_model(info) == (platform.processor() or "unknown")
+    assert host.cpu_model(tmp_path / "absent") == (platform.processor() or "unknown")
+
+
+def test_results_record_the_cpu_model_and_the_usable_cores():
+    dev = store.device_info()
+    assert dev["cpu_model"] == host.cpu_model() and dev["usable_cores"] == host.cpu_cores() >= 1

@@ -217,9 +217,10 @@ def test_a_stored_row_reruns_alone_from_its_metadata_and_a_changed_one_is_report
     assert cli.main(["show", str(tmp_path / fam), "--at", "last:2"]) == 0
     out = capsys.readouterr().out
     assert "test_return (curve)" in out and "surrogate" in out and "no values" in out
-    meta["device"] = {**meta["device"], "devices": ["TPU_0(not here)"]}  # as if it had run elsewhere
+    assert meta["device"]["cpu_model"]
+    meta["device"] = {**meta["device"], "devices": ["TPU_0(not here)"], "cpu_model": "Other CPU"}  # as if elsewhere
     (tmp_path / fam / "metadata.json").write_text(json.dumps(meta))
     write_manifest(tmp_path / fam)  # an edited folder is refused unless vouched for
     assert cli.main(["rerun", str(tmp_path / fam), "--row", "9"]) == 0  # the same numbers; the device is noted
     out = capsys.readouterr().out
-    assert "identical" in out and "device differ" in out
+    assert "identical" in out and "device differ" in out and "CPU model differ: stored Other CPU" in out

@@ -39,6 +39,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ecjax import host
 from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps.grid import Axis, Grid, from_description
 from ecjax.sweeps.result import SweepResult
@@ -81,7 +82,9 @@ def device_info() -> dict[str, Any]:
         "platform": devs[0].platform,
         "devices": [str(d) for d in devs],
         "device_kind": devs[0].device_kind,
+        "cpu_model": host.cpu_model(),
         "cpu_count": os.cpu_count(),
+        "usable_cores": host.cpu_cores(),
         "machine": platform.machine(),
         "processor": platform.processor(),
         "x64": bool(jax.config.jax_enable_x64),
