@@ -43,7 +43,7 @@ import jax.numpy as jnp
 
 from _timing import random_rows, timed
 
-from ecjax import _random
+from ecjax import prng
 from ecjax.deep import ddpg, replay
 from ecjax.envs import control
 from ecjax.sweeps.store import provenance, save_json
@@ -67,20 +67,20 @@ def end_to_end(cfg, n: int, repeats: int) -> tuple[float, float]:
 
 def parts(cfg, n: int, repeats: int) -> dict[str, float]:
     """Seconds for the env stepping alone and the network updates alone (n agents vmapped), each as the learner
-    runs it: its random numbers (``_random.fast``, as ``train`` wraps its key), and its ``update`` (a batch
+    runs it: its random numbers (``prng.fast``, as ``train`` wraps its key), and its ``update`` (a batch
     sampled from the buffer, the critic target, the critic and actor gradients, Adam, the soft targets) on a
     buffer holding as many random transitions as the run stores, so that no batch is loop-invariant."""
     T = cfg.num_steps
     keys = jax.random.split(jax.random.key(0), n)
 
     def env_only(key):
-        key = _random.fast(key)
+        key = prng.fast(key)
         ts = ddpg.init(cfg, key)
 
         def body(c, k):
             st, t = c
             a = jax.random.uniform(k, (cfg.num_envs, cfg.action_size), jnp.float32, -1.0, 1.0)
-            st, t, *_ = ddpg._step_envs(cfg, st, t, a)
+            st, t, *_ = ddpg.step_envs(cfg, st, t, a)
             return (st, t), st.reward.sum()
 
         (st, _), r = jax.lax.scan(body, (ts.env_state, ts.t_episode), jax.random.split(key, T))
@@ -89,7 +89,7 @@ def parts(cfg, n: int, repeats: int) -> dict[str, float]:
         return r.sum() + st.obs.sum()
 
     def update_only(key):
-        k_fill, key = jax.random.split(_random.fast(key))
+        k_fill, key = jax.random.split(prng.fast(key))
         ts = ddpg.init(cfg, key)
         rows = min(T * cfg.num_envs, cfg.buffer_size)
         ts = ts.replace(buffer=replay.add(ts.buffer, random_rows(ts.buffer.data, k_fill, rows)))

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 
 from _timing import random_rows, timed
 
-from ecjax import _random
+from ecjax import prng
 from ecjax.deep import ddqn, replay
 from ecjax.sweeps.store import provenance, save_json
 
@@ -59,7 +59,7 @@ def end_to_end(cfg, n: int, repeats: int) -> float:
 
 def parts(cfg, n: int, repeats: int) -> dict[str, float]:
     """Seconds for the env alone, the acting forward passes alone, the updates alone (n agents vmapped), each as
-    the learner runs it: its random numbers (``_random.fast``, as ``train`` wraps its key), and its ``update``
+    the learner runs it: its random numbers (``prng.fast``, as ``train`` wraps its key), and its ``update``
     (a batch sampled from the buffer, the double-Q targets, the gradient step, the target sync) on a buffer
     holding as many random transitions as the run stores, so that no batch is loop-invariant."""
     T = cfg.num_steps
@@ -67,19 +67,19 @@ def parts(cfg, n: int, repeats: int) -> dict[str, float]:
     keys = jax.random.split(jax.random.key(0), n)
 
     def env_only(key):  # the learner's own env step (num_envs envs per agent), random actions
-        key = _random.fast(key)
+        key = prng.fast(key)
         st = ddqn.init(cfg, net, key).env_state
 
         def body(st, k):
             ka, ks = jax.random.split(k)
             a = jax.random.randint(ka, (cfg.num_envs,), 0, cfg.num_actions)
-            obs, st, r, *_ = ddqn._env_step(cfg, ks, st, a)
+            obs, st, r, *_ = ddqn.step_envs(cfg, ks, st, a)
             return st, r
 
         return jax.lax.scan(body, st, jax.random.split(key, T))[1].sum()
 
     def forward_only(key):
-        key = _random.fast(key)
+        key = prng.fast(key)
         ts = ddqn.init(cfg, net, key)
         obs = jax.random.bernoulli(key, 0.1, (T, 1, *ts.obs.shape[1:])).astype(jnp.float32)
         return jax.lax.scan(lambda c, o: (c, jnp.argmax(net.apply(ts.params, o), -1)), 0, obs)[1].sum()
@@ -88,7 +88,7 @@ def parts(cfg, n: int, repeats: int) -> dict[str, float]:
     n_updates = (T - cfg.learning_starts) // unit
 
     def update_only(key):
-        k_fill, key = jax.random.split(_random.fast(key))
+        k_fill, key = jax.random.split(prng.fast(key))
         ts = ddqn.init(cfg, net, key)
         rows = min(T * cfg.num_envs, cfg.buffer_size)
         fill = random_rows(ts.buffer.data, k_fill, rows, int_high=cfg.num_actions)

@@ -227,7 +227,7 @@ def test_test_return_is_the_return_of_mu_rolled_out_by_hand():
     ev = ddpg.evaluate(cfg, ts, key)
     k_reset, k_run = jax.random.split(key)
     E = cfg.eval_envs
-    x = np.asarray(ddpg._reset(cfg, k_reset, 2 * E).obs)
+    x = np.asarray(ddpg.reset_envs(cfg, k_reset, 2 * E).obs)
     sig = np.repeat([0.0, 0.2], E)[:, None]
     total = np.zeros(2 * E)
     for i in range(cfg.max_episode_steps):

@@ -1,10 +1,10 @@
-"""ecjax._random: JAX's default random numbers, bit for bit, from an unrolled Threefry (the learners use it)."""
+"""ecjax.prng: JAX's default random numbers, bit for bit, from an unrolled Threefry (the learners use it)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ecjax import _random
+from ecjax import prng
 
 DRAWS = {
     "uniform32": lambda k, s: jax.random.uniform(k, s, jnp.float32),
@@ -25,7 +25,7 @@ DRAWS = {
 def test_every_draw_is_jax_randoms_bit_for_bit():
     shapes = {d: [(1,), (64, 2), (7, 3, 5)] + ([] if d == "split" else [()]) for d in DRAWS}
     keys = jax.random.split(jax.random.fold_in(jax.random.key(11), 3), 6)
-    both = lambda k: {d: [(f(_random.fast(k), s), f(k, s)) for s in shapes[d]] for d, f in DRAWS.items()}
+    both = lambda k: {d: [(f(prng.fast(k), s), f(k, s)) for s in shapes[d]] for d, f in DRAWS.items()}
     out = jax.jit(jax.vmap(both))(keys)  # one program for every draw
     for d, pairs in out.items():
         for s, (ours, theirs) in zip(shapes[d], pairs):
@@ -37,12 +37,12 @@ def test_threefry_matches_the_published_test_vector():
     # Random123's known-answer test for Threefry-2x32, 20 rounds: key (0x13198a2e, 0x03707344),
     # counter (0x243f6a88, 0x85a308d3) -> (0xc4923a9c, 0x483df7a0).
     u = lambda x: jnp.asarray(x, jnp.uint32)
-    out = _random.threefry2x32(u(0x13198A2E), u(0x03707344), u(0x243F6A88), u(0x85A308D3))
+    out = prng.threefry2x32(u(0x13198A2E), u(0x03707344), u(0x243F6A88), u(0x85A308D3))
     assert [int(v) for v in out] == [0xC4923A9C, 0x483DF7A0]
 
 
 def test_the_unrolled_key_is_one_and_other_keys_are_left_alone():
     k = jax.random.key(5)
-    assert "threefry2x32_unrolled" in repr(jax.random.key_impl(_random.fast(k)))
+    assert "threefry2x32_unrolled" in repr(jax.random.key_impl(prng.fast(k)))
     rbg = jax.random.key(5, impl="rbg")
-    assert _random.fast(rbg) is rbg
+    assert prng.fast(rbg) is rbg

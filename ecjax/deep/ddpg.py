@@ -37,7 +37,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from ecjax import _checks, _random
+from ecjax import _checks, prng
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
 from ecjax.sweeps import agents, fields, metrics, progress
@@ -427,13 +427,14 @@ def optimizers(cfg: DDPGConfig):
     return optax.adam(cfg.actor_lr), optax.adam(cfg.critic_lr)
 
 
-def _reset(cfg: DDPGConfig, key, n=None):
+def reset_envs(cfg: DDPGConfig, key, n: int | None = None):
+    """``n`` (default ``cfg.num_envs``) fresh env states, leaves ``[n, ...]``, in the dtypes ``step_envs`` returns."""
     n = cfg.num_envs if n is None else n
     st = control.strong(jax.vmap(cfg.env.reset)(jax.random.split(key, n)))
     st = st.replace(obs=jnp.asarray(st.obs, jnp.float32), reward=jnp.asarray(st.reward, jnp.float32))
     # Give reset states the dtypes step returns (Brax's reset metrics follow jax_enable_x64, its step's
     # do not), so that loops carrying either type-check.
-    after = jax.eval_shape(lambda s: _step_envs(cfg, s, jnp.zeros(n, jnp.int32),
+    after = jax.eval_shape(lambda s: step_envs(cfg, s, jnp.zeros(n, jnp.int32),
                                                  jnp.zeros((n, cfg.action_size), jnp.float32))[0], st)
     return jax.tree.map(lambda x, a: jnp.asarray(x, a.dtype), st, after)
 
@@ -453,9 +454,9 @@ def init(cfg: DDPGConfig, key) -> TrainState:
     E = cfg.num_envs
     return TrainState(actor=actor, critic=critic, actor_target=actor, critic_target=critic,
                       actor_opt=opt_a.init(actor), critic_opt=opt_c.init(critic), obs_stats=stats_init(O),
-                      buffer=replay.init(example, cfg.buffer_size), env_state=_reset(cfg, k_env),
+                      buffer=replay.init(example, cfg.buffer_size), env_state=reset_envs(cfg, k_env),
                       t_episode=jnp.zeros(E, jnp.int32), ep_return=jnp.zeros(E, jnp.float32),
-                      noise=jnp.zeros((E, d), jnp.float32), reset_pool=_reset(cfg, k_pool))
+                      noise=jnp.zeros((E, d), jnp.float32), reset_pool=reset_envs(cfg, k_pool))
 
 
 def _where_env(done, new, old):
@@ -463,8 +464,18 @@ def _where_env(done, new, old):
     return jax.tree.map(lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b), new, old)
 
 
-def _step_envs(cfg: DDPGConfig, env_state, t_episode, action):
-    """Steps every env; reports true terminations and time-limit truncations apart."""
+def step_envs(cfg: DDPGConfig, env_state, t_episode, action):
+    """Steps every env: the learner's env step, true terminations and time-limit truncations apart.
+
+    Args:
+      env_state: the envs' states, leaves ``[E, ...]``.
+      t_episode: ``[E]`` int32, steps taken in each env's episode.
+      action: ``[E, action_size]`` float32, the executed action ``a_env``.
+
+    Returns:
+      ``(next_state, t_episode + 1, terminated [E] bool, truncated [E] bool)``; a truncated episode has
+      reached ``cfg.max_episode_steps`` without terminating.  Nothing is reset here (``train`` does that).
+    """
     nxt = jax.vmap(cfg.env.step)(env_state, action)
     nxt = nxt.replace(obs=jnp.asarray(nxt.obs, jnp.float32), reward=jnp.asarray(nxt.reward, jnp.float32))
     terminated = nxt.done > 0.5
@@ -494,7 +505,7 @@ def act(cfg: DDPGConfig, ts: TrainState, key, warmup=False):
     n = noise_step(cfg, k_noise, ts.noise)
     a_env = perturb(a_chosen, n)
     # r_t, s_{t+1} <- ACT(a_env)
-    nxt, t, terminated, truncated = _step_envs(cfg, ts.env_state, ts.t_episode, a_env)
+    nxt, t, terminated, truncated = step_envs(cfg, ts.env_state, ts.t_episode, a_env)
     # Store (s_t, a, r_t, s_{t+1}, N_t): a = a_env (DDPG, Expected) or a_chosen (Surrogate); under OU also N_{t-1}
     transition = {"obs": obs, "action": crit.stored_action(cfg.criterion, a_chosen, a_env), "reward": nxt.reward,
                   "next_obs": nxt.obs, "terminated": terminated, "noise": n}
@@ -641,12 +652,12 @@ def _episodes(cfg: DDPGConfig, actor, obs_stats, key, sig, steps: int):
         i, state, t, score, ended = carry
         mu = actor_net.apply(actor, normalize(obs_stats, state.obs))
         a = perturb(mu, sig * jax.random.normal(jax.random.fold_in(k_run, i), mu.shape, mu.dtype))
-        nxt, t, terminated, truncated = _step_envs(cfg, state, t, a)
+        nxt, t, terminated, truncated = step_envs(cfg, state, t, a)
         # An ended episode's env keeps stepping (its state is never used again); its score is frozen.
         score = jnp.where(ended, score, score + nxt.reward)
         return i + 1, nxt, t, score, ended | terminated | truncated
 
-    carry = (jnp.zeros((), jnp.int32), _reset(cfg, k_reset, n), jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.float32),
+    carry = (jnp.zeros((), jnp.int32), reset_envs(cfg, k_reset, n), jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.float32),
              jnp.zeros(n, bool))
     _, _, _, score, ended = jax.lax.while_loop(running, step, carry)
     return score, ended
@@ -664,7 +675,7 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     first env step whose losses, or the block's final parameters, were non-finite); and two scalars,
     ``diverged`` and ``diverged_step`` (:mod:`ecjax.deep.health`).  :func:`train` returns the curves only.
     """
-    k_init, k_run, k_eval = jax.random.split(_random.fast(key), 3)  # the same numbers, unrolled Threefry
+    k_init, k_run, k_eval = jax.random.split(prng.fast(key), 3)  # the same numbers, unrolled Threefry
     ts = init(cfg, k_init)
     unit = cfg.train_every * cfg.num_envs
     units_per_block = cfg.eval_every // unit
@@ -673,7 +684,7 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     # unit is longer than that (the reference's train_every=100), the refresh happens inside the unit.
     pool_in_unit = cfg.train_every > cfg.reset_every
     pool_every = max(1, cfg.reset_every // cfg.train_every)
-    refresh = lambda ts, k: ts.replace(reset_pool=_reset(cfg, k))
+    refresh = lambda ts, k: ts.replace(reset_pool=reset_envs(cfg, k))
 
     def burst(ts, key):
         # updates_per_train gradient steps, each on its own batch; the losses reported are their means.
@@ -767,13 +778,13 @@ def rollout(cfg: DDPGConfig, actor, obs_stats, key, sigma, steps: int) -> dict[s
     stats = obs_stats if isinstance(obs_stats, RunningStats) else RunningStats(**obs_stats)
     actor_net, _ = networks(cfg)
     k_reset, k_run = jax.random.split(key)
-    first = _reset(cfg, k_reset, 1)
+    first = reset_envs(cfg, k_reset, 1)
 
     def step(carry, i):
         state, t = carry
         mu = actor_net.apply(actor, normalize(stats, state.obs))
         a = perturb(mu, sigma * jax.random.normal(jax.random.fold_in(k_run, i), mu.shape, mu.dtype))
-        nxt, t, terminated, truncated = _step_envs(cfg, state, t, a)
+        nxt, t, terminated, truncated = step_envs(cfg, state, t, a)
         unbatched = jax.tree.map(lambda x: x[0], nxt)
         return (nxt, t), {"state": unbatched, "reward": nxt.reward[0], "done": (terminated | truncated)[0]}
 

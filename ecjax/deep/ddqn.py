@@ -39,7 +39,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from ecjax import _checks, _random
+from ecjax import _checks, prng
 from ecjax._numerics import pairwise_mean
 from ecjax import criterion as crit
 from ecjax.deep import health, replay
@@ -293,7 +293,18 @@ def behaviour(cfg: DDQNConfig, key, a_greedy, a_env, kept, eps, alpha=None):
     return jnp.where(kept, a_greedy, explored)
 
 
-def _env_step(cfg: DDQNConfig, key, env_state, action):
+def step_envs(cfg: DDQNConfig, key, env_state, action):
+    """Steps every env as the learner does (gymnax resets an env whose episode ended).
+
+    Args:
+      key: one key, split into one per env.
+      env_state: the envs' states, leaves ``[E, ...]``.
+      action: ``[E]`` int32, the executed action ``a_env``.
+
+    Returns:
+      ``(obs [E, *obs_shape], env_state, reward [E], terminated [E], truncated [E], s_next [E, *obs_shape])``:
+      ``obs`` is the next observation (a reset one where an episode ended), ``s_next`` the one that ended the step.
+    """
     keys = jax.random.split(key, action.shape[0])
     obs, env_state, r, terminated, truncated, info = jax.vmap(cfg.env.step, (0, 0, 0, None))(
         keys, env_state, action, cfg.env_params)
@@ -311,7 +322,7 @@ def act(cfg: DDQNConfig, net, ts: TrainState, key, t):
     # Surrogate's a_chosen: the agent's own behaviour (the data of M_α at every ε_t), or the greedy action
     a_chosen = a_behave if cfg.surrogate_stores == "behaviour" else a_greedy
     # r_t, s_{t+1} <- ACT(a_env)
-    obs, env_state, r, terminated, truncated, s_next = _env_step(cfg, k_env, ts.env_state, a_env)
+    obs, env_state, r, terminated, truncated, s_next = step_envs(cfg, k_env, ts.env_state, a_env)
     # Store (s_t, a, r_t, s_{t+1}): a = a_env (DDQN, Expected) or a_chosen (Surrogate)
     stored = crit.stored_action(cfg.criterion, a_chosen, a_env)
     transition = {
@@ -411,7 +422,7 @@ def evaluate(cfg: DDQNConfig, net, params, key) -> dict[str, jax.Array]:
         k_explore, k_env = jax.random.split(k)
         eps = jnp.repeat(eps_levels, E)
         a = explore(cfg, k_explore, net.apply(params, obs), eps)[2]
-        obs, env_state, r, terminated, truncated, _ = _env_step(cfg, k_env, env_state, a)
+        obs, env_state, r, terminated, truncated, _ = step_envs(cfg, k_env, env_state, a)
         done = terminated | truncated
         score = score + r
         total, count = total + jnp.where(done, score, 0.0), count + done
@@ -453,7 +464,7 @@ def train_state(cfg: DDQNConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     and two scalars, ``diverged`` and ``diverged_step`` (:mod:`ecjax.deep.health`).
     """
     net = network(cfg)
-    k_init, k_run, k_eval = jax.random.split(_random.fast(key), 3)  # the same numbers, unrolled Threefry
+    k_init, k_run, k_eval = jax.random.split(prng.fast(key), 3)  # the same numbers, unrolled Threefry
     ts = init(cfg, net, k_init)
     unit = cfg.train_every * cfg.num_envs                 # env steps per gradient step
     units_per_block = cfg.eval_every // unit
@@ -549,7 +560,7 @@ def play(cfg: DDQNConfig, params, key, episodes: int, eps, max_steps: int | None
         i, obs, env_state, score, length, ended = carry
         k_explore, k_env = jax.random.split(jax.random.fold_in(k_run, i))
         a = explore(cfg, k_explore, net.apply(params, obs), eps)[2]
-        obs, env_state, r, terminated, truncated, _ = _env_step(cfg, k_env, env_state, a)
+        obs, env_state, r, terminated, truncated, _ = step_envs(cfg, k_env, env_state, a)
         # an ended episode's env goes on (gymnax resets it); its score and length are frozen
         return (i + 1, obs, env_state, score + jnp.where(ended, 0.0, r), length + (~ended).astype(jnp.int32),
                 ended | terminated | truncated)
@@ -572,7 +583,7 @@ def rollout(cfg: DDQNConfig, params, key, eps, steps: int) -> dict[str, jax.Arra
         obs, env_state = carry
         k_explore, k_env = jax.random.split(jax.random.fold_in(k_run, i))
         a = explore(cfg, k_explore, net.apply(params, obs), eps)[2]
-        obs, env_state, r, terminated, truncated, s_next = _env_step(cfg, k_env, env_state, a)
+        obs, env_state, r, terminated, truncated, s_next = step_envs(cfg, k_env, env_state, a)
         return (obs, env_state), {"obs": s_next[0], "reward": r[0], "done": (terminated | truncated)[0]}
 
     _, out = jax.lax.scan(step, (obs, env_state), jnp.arange(steps))

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from ecjax import _checks, _random
+from ecjax import _checks, prng
 from ecjax._numerics import ordered_cumsum, ordered_dot, ordered_sum
 from ecjax.sweeps import fields, metrics, progress
 from ecjax import criterion as crit
@@ -453,7 +453,7 @@ def train(cfg: QLearningConfig, key: jax.Array) -> dict[str, jax.Array]:
     ecfg, cfg = cfg, learner_config(cfg)
     mdp, tab = cfg.mdp, sampling_tables(cfg)
     exact = exact_solution(ecfg)
-    k_start, k_run = jax.random.split(_random.fast(key))  # the same numbers, drawn by an unrolled Threefry
+    k_start, k_run = jax.random.split(prng.fast(key))  # the same numbers, drawn by an unrolled Threefry
     state = init_state(cfg, tab.p0_succ[_sample(tab.p0_cdf, jax.random.uniform(k_start, dtype=mdp.r.dtype))])
     K, n_blocks = cfg.eval_every, cfg.num_steps // cfg.eval_every
 

@@ -11,7 +11,8 @@ JAX's default, with the 20 rounds written out, which XLA fuses into one vectoris
 returns exactly what it returns for the original key (``tests/test_random.py`` checks uniform, normal,
 randint, bernoulli, categorical, choice, split and fold_in).  Where its premise does not hold (another key
 implementation, or the non-partitionable layout) :func:`fast` returns the key unchanged.  A learner calls it
-on its own key and never returns the re-wrapped key.
+on its own key and never returns the re-wrapped key; research code (and the benchmarks, which time a
+learner's parts with the learner's own random numbers) calls it the same way.
 """
 
 from __future__ import annotations
