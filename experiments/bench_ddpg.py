@@ -69,7 +69,8 @@ def parts(cfg, n: int, repeats: int) -> dict[str, float]:
     """Seconds for the env stepping alone and the network updates alone (n agents vmapped), each as the learner
     runs it: its random numbers (``prng.fast``, as ``train`` wraps its key), and its ``update`` (a batch
     sampled from the buffer, the critic target, the critic and actor gradients, Adam, the soft targets) on a
-    buffer holding as many random transitions as the run stores, so that no batch is loop-invariant."""
+    buffer of random transitions that grows as the run's does, so that no batch is loop-invariant and each
+    update samples among as many rows as the run's update at that step."""
     T = cfg.num_steps
     keys = jax.random.split(jax.random.key(0), n)
 
@@ -93,8 +94,15 @@ def parts(cfg, n: int, repeats: int) -> dict[str, float]:
         ts = ddpg.init(cfg, key)
         rows = min(T * cfg.num_envs, cfg.buffer_size)
         ts = ts.replace(buffer=replay.add(ts.buffer, random_rows(ts.buffer.data, k_fill, rows)))
-        ts, _ = jax.lax.scan(lambda ts, i: (ddpg.update(cfg, ts, jax.random.fold_in(key, i))[0], None), ts,
-                             jnp.arange(T - cfg.learning_starts))
+        unit, burst = cfg.train_every * cfg.num_envs, cfg.updates_per_train
+
+        def body(ts, i):
+            # the run's buffer holds learning_starts + (u + 1) · unit transitions at the bursts of its u-th unit
+            size = jnp.minimum(cfg.learning_starts + (i // burst + 1) * unit, rows)
+            ts = ts.replace(buffer=ts.buffer.replace(size=size))
+            return ddpg.update(cfg, ts, jax.random.fold_in(key, i))[0], None
+
+        ts, _ = jax.lax.scan(body, ts, jnp.arange((T - cfg.learning_starts) // unit * burst))
         return jax.tree.leaves(ts.actor)[0].sum()
 
     return {name: timed(jax.vmap(f), keys, repeats=repeats)[0] for name, f in (("env", env_only),

@@ -61,7 +61,8 @@ def parts(cfg, n: int, repeats: int) -> dict[str, float]:
     """Seconds for the env alone, the acting forward passes alone, the updates alone (n agents vmapped), each as
     the learner runs it: its random numbers (``prng.fast``, as ``train`` wraps its key), and its ``update``
     (a batch sampled from the buffer, the double-Q targets, the gradient step, the target sync) on a buffer
-    holding as many random transitions as the run stores, so that no batch is loop-invariant."""
+    of random transitions that grows as the run's does, so that no batch is loop-invariant and each update
+    samples as many rows as the run's update at that step."""
     T = cfg.num_steps
     net = ddqn.network(cfg)
     keys = jax.random.split(jax.random.key(0), n)
@@ -95,7 +96,10 @@ def parts(cfg, n: int, repeats: int) -> dict[str, float]:
         ts = ts.replace(buffer=replay.add(ts.buffer, fill))
 
         def body(ts, i):
-            return ddqn.update(cfg, net, ts, jax.random.fold_in(key, i), cfg.learning_starts + (i + 1) * unit)[0], None
+            t = cfg.learning_starts + (i + 1) * unit
+            # the run's buffer holds t transitions at this update: its batches come from that many rows
+            ts = ts.replace(buffer=ts.buffer.replace(size=jnp.minimum(t, rows)))
+            return ddqn.update(cfg, net, ts, jax.random.fold_in(key, i), t)[0], None
 
         ts, _ = jax.lax.scan(body, ts, jnp.arange(n_updates))
         return jax.tree.leaves(ts.params)[0].sum()
