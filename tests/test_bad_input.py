@@ -208,6 +208,8 @@ SCRIPTS = [
     ("bench_memory", ["--agents", "1"], "--agents"),
     ("bench_ceiling", ["--agents", "0"], "--agents"),
     ("bench_custom_call", ["--agents", "0"], "--agents"),
+    ("bench_memory_growth", ["--agents", "3"], "--agents"),
+    ("bench_memory_growth", ["--steps", "150"], "--steps"),
     ("bench_custom_call", ["--calls", "0"], "--calls"),
     ("bench_custom_call", ["--repeats", "0"], "--repeats"),
     ("bench_tabular", ["--seeds", "1"], "--seeds"),
