@@ -435,7 +435,7 @@ def reset_envs(cfg: DDPGConfig, key, n: int | None = None):
     # Give reset states the dtypes step returns (Brax's reset metrics follow jax_enable_x64, its step's
     # do not), so that loops carrying either type-check.
     after = jax.eval_shape(lambda s: step_envs(cfg, s, jnp.zeros(n, jnp.int32),
-                                                 jnp.zeros((n, cfg.action_size), jnp.float32))[0], st)
+                                                jnp.zeros((n, cfg.action_size), jnp.float32))[0], st)
     return jax.tree.map(lambda x, a: jnp.asarray(x, a.dtype), st, after)
 
 
