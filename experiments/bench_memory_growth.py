@@ -5,7 +5,8 @@ bandit (no physics, so the memory is the learner's alone), the reference schedul
 steps), compiled first; then the run is sampled every second for its resident memory (``/proc/self/status``) and,
 before and after, glibc's ``mallinfo2`` (memory in use and free inside the malloc arenas).  The growth rate is the
 slope of the resident memory over the last two thirds of the run.  Cases with ``MALLOC_ARENA_MAX`` set start their
-process with it.  Writes ``results/benchmarks/memory_growth.json``.
+process with it; ``ECJAX_BENCH_XLA_FLAGS`` adds XLA flags to the case's process.
+Writes ``results/benchmarks/memory_growth.json``.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ CASES = (
     ("expected, 1 device", 1, 1, {}),
     ("expected, 2 devices", 1, 2, {}),
     ("expected, 2 devices, MALLOC_ARENA_MAX=2", 1, 2, {"MALLOC_ARENA_MAX": "2"}),
+    ("expected, 2 devices, YNNPACK reduce fusions off", 1, 2,
+     {"ECJAX_BENCH_XLA_FLAGS": "--xla_cpu_experimental_ynn_fusion_type=-reduce"}),
 )
 
 
@@ -52,7 +55,8 @@ def _rss_mb() -> float:
 
 def worker(criterion: int, devices: int, agents: int, steps: int) -> dict:
     """One case, in this (fresh) process."""
-    os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    os.environ["XLA_FLAGS"] = (f"--xla_force_host_platform_device_count={devices} "
+                               + os.environ.get("ECJAX_BENCH_XLA_FLAGS", ""))
     import jax
     import numpy as np
     from jax.sharding import Mesh, PartitionSpec
