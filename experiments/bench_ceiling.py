@@ -59,7 +59,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from ecjax.deep.networks import patches3x3
-from ecjax.host import cpu_model
 from ecjax.sweeps.store import provenance, save_json
 
 # Candidate XLA:CPU options of jaxlib 0.10.2 that may route a dot to another kernel library (the
@@ -393,7 +392,8 @@ def markdown(rec) -> str:
     variants = [v for v in rec["variants"] if "kernels" in v]
     base = variants[0]["kernels"]
     short = ["default"] + [v["label"].replace("--xla_cpu_", "").replace("experimental_", "") for v in variants[1:]]
-    lines = [f"# XLA:CPU matmul ceiling at the learners' shapes ({rec['cpu']}, jax {rec['versions'].get('jax')})", "",
+    lines = [f"# XLA:CPU matmul ceiling at the learners' shapes ({rec['device']['cpu_model']}, "
+             f"jax {rec['versions'].get('jax')})", "",
              f"Load average {rec['loadavg_start'][0]:.2f} at the start, {rec['loadavg_end'][0]:.2f} at the end: the "
              "machine may be shared, so only ratios within this run count.  GFLOP/s = analytic 2·M·N·K / median "
              "time; `=` marks a variant whose output is bitwise equal to the default flags'.", "",
@@ -485,7 +485,7 @@ def main(argv=None):
     rec = {"benchmark": "XLA:CPU matmul GFLOP/s at the deep learners' shapes, per XLA_FLAGS variant",
            "command": " ".join(["python", "experiments/bench_ceiling.py", *(argv if argv is not None else sys.argv[1:])]),
            "settings": {k: v for k, v in vars(a).items() if k != "phase"}, "loadavg_start": os.getloadavg(),
-           "cpu": cpu_model(), "cpu_affinity": sorted(os.sched_getaffinity(0)),
+           "cpu_affinity": sorted(os.sched_getaffinity(0)),
            "variants": [run_worker(a, "kernels", f, agents=None if not f else a.variant_agents) for f in ["", *flags]]}
     base = rec["variants"][0]
     if not base.get("kernels"):

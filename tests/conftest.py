@@ -7,6 +7,8 @@ import jax
 import numpy as np
 import pytest
 
+from ecjax import host
+
 jax.config.update("jax_enable_x64", True)
 # Many tests compile the same program more than once (an agent alone at its sweep's width, a rerun of
 # a row): a compilation cache for this test session only (a fresh folder) compiles each once.
@@ -24,8 +26,7 @@ def pytest_xdist_auto_num_workers(config):
     bound by its longest file, not by cores."""
     if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
         return None  # xdist's own hook reads it
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, min(4, cores))
+    return max(1, min(4, host.cpu_cores()))
 
 
 @pytest.fixture
