@@ -32,9 +32,10 @@ CASES = {
     "ddqn CartPole-v1": ("from ecjax.deep import ddqn as m", "m.ddqn_config('CartPole-v1')"),
     "ddqn Breakout-MinAtar": ("from ecjax.deep import ddqn as m", "m.ddqn_config('Breakout-MinAtar')"),
     "ddqn T-Cliff-Walking": ("from ecjax.deep import ddqn as m", "m.ddqn_config('T-Cliff-Walking')"),
-    # what a first DDQN build waits for: gymnax's package import (its bsuite and pong modules import
-    # matplotlib.pyplot and seaborn), which ecjax.envs.gym defers to the first gymnax env made
+    # gymnax's package import (its bsuite and pong modules import matplotlib.pyplot and seaborn for rendering),
+    # alone and as ecjax imports it (ecjax.envs.gym.import_gymnax: those two deferred to their first use)
     "gymnax's own import": ("import importlib", "importlib.import_module('gymnax')"),
+    "gymnax through ecjax": ("from ecjax.envs import gym", "gym.import_gymnax()"),
     "ddpg quadratic_bandit": ("from ecjax.deep import ddpg as m", "m.ddpg_config('quadratic_bandit')"),
     "ddpg inverted_pendulum (Brax generalized)": ("from ecjax.deep import ddpg as m",
                                                   "m.ddpg_config('inverted_pendulum')"),

@@ -224,6 +224,28 @@ def test_a_brax_config_builds_in_under_a_second_and_makes_its_task_when_first_us
     assert cfg.env._key() not in ddpg.NamedTask._made  # nothing loaded: Brax makes the task when train is traced
 
 
+_DEFERRED_PLOTTING = """
+import json, sys
+{first}
+from ecjax.deep import ddqn
+ddqn.ddqn_config("Breakout-MinAtar")
+import gymnax.environments.misc.pong as pong
+loaded = sorted(m for m in ("seaborn.relational", "matplotlib.figure") if m in sys.modules)
+palette = pong.sns.color_palette("cubehelix", 3)  # what Pong's render draws with
+import seaborn
+print(json.dumps([loaded, len(palette), type(sys.modules["seaborn"]).__name__, seaborn.relplot.__module__]))
+"""
+
+
+@pytest.mark.parametrize("first, loaded", [("", []), ("import seaborn", ["matplotlib.figure", "seaborn.relational"])])
+def test_an_alpha_ddqn_config_defers_gymnax_s_plotting_imports_to_their_first_use(first, loaded):
+    # gymnax imports seaborn and pyplot for its render methods alone: 1.5 s of a config's 2 s start-up.
+    # Deferred, they load at their first use; imported by the user before, they are left as they were.
+    code = _DEFERRED_PLOTTING.format(first=first)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert json.loads(out.stdout) == [loaded, 3, "module", "seaborn.relational"]
+
+
 def test_a_brax_task_first_made_inside_a_trace_holds_concrete_arrays():
     # A sweep traces train more than once (its memory estimate, then the program); a task made inside the
     # first trace with that trace's tracers in its system broke the second ("compiled for 625 inputs").

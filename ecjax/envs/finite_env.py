@@ -11,10 +11,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import struct
-from gymnax.environments import environment, spaces
 
 from ecjax import _checks
 from ecjax.dp.mdp import FiniteMDP, check_mdp
+from ecjax.envs.gym import import_gymnax
+
+import_gymnax()
+from gymnax.environments import environment, spaces  # noqa: E402  (after import_gymnax: see its doc)
 
 
 @struct.dataclass

@@ -16,6 +16,10 @@ learner can be checked against the exact DP engine.
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
+import sys
+import types
 from typing import Any
 
 MINATAR = ("Breakout-MinAtar", "Asterix-MinAtar", "Freeway-MinAtar", "SpaceInvaders-MinAtar")
@@ -67,11 +71,64 @@ def make(name: str, **kwargs) -> tuple[Any, Any]:
         mdp, _ = t_cliff_walking(**{"dtype": np.float32, **kwargs})
         env = FiniteMDPEnv(mdp, name=name)
         return env, env.default_params
-    import gymnax  # imported here: the tabular half of ecjax does not need it
-
-    return gymnax.make(name, **kwargs)
+    return import_gymnax().make(name, **kwargs)
 
 
 def binary_observations(name: str) -> bool:
     """MinAtar and one-hot observations are 0/1: a replay buffer can hold them as ``uint8`` (4x less memory)."""
     return name in MINATAR or name in TABULAR
+
+
+# What gymnax imports only to draw frames (its ``render`` methods): seaborn and pyplot
+# are 1.5 s of gymnax's 1.9 s import, paid by every process that makes a config.
+_PLOTTING = ("seaborn", "matplotlib.pyplot")
+
+
+def import_gymnax():
+    """``import gymnax``, with the plotting modules it imports at its top deferred to their first use.
+
+    gymnax's package imports every environment, and its Pong, Catch and Rooms modules
+    import ``seaborn`` and ``matplotlib.pyplot`` for their ``render`` methods alone.
+    Those two, unless already imported, are stood in for in ``sys.modules`` by
+    :class:`DeferredModule`\ s that import the real module at their first attribute
+    access, so rendering and a later ``import seaborn`` behave as before: only the
+    import time changes.  The tabular half of ecjax never calls this.
+    """
+    if "gymnax" not in sys.modules:
+        for name in _PLOTTING:
+            if name not in sys.modules and importlib.util.find_spec(name) is not None:
+                DeferredModule.install(name)
+    import gymnax
+
+    return gymnax
+
+
+class DeferredModule(types.ModuleType):
+    """Stands in ``sys.modules`` for a module not imported yet; its first attribute access imports it.
+
+    (:class:`importlib.util.LazyLoader` does not do here: on Python 3.11 the ``import``
+    statement reads the module's ``__spec__``, which loads a lazy module at once.)
+    """
+
+    @classmethod
+    def install(cls, name: str) -> None:
+        stand_in = cls(name)
+        sys.modules[name] = stand_in
+        parent, _, child = name.rpartition(".")
+        if parent:
+            setattr(sys.modules[parent], child, stand_in)
+
+    def __getattr__(self, attr: str):
+        return getattr(self._load(), attr)
+
+    def __dir__(self):
+        return dir(self._load())
+
+    def _load(self) -> types.ModuleType:
+        module = self.__dict__.get("_deferred_module")
+        if module is None:
+            if sys.modules.get(self.__name__) is self:
+                del sys.modules[self.__name__]
+            module = importlib.import_module(self.__name__)
+            self.__dict__["_deferred_module"] = module
+        return module
