@@ -3,7 +3,8 @@ virtual environment without ecjax: this module needs only jax and numpy).
 
 Every figure is a compiled program's run time: compiled ahead of time (nothing can recompile), one untimed call
 first (the first call of a program pays for its buffers' first touch and the thread pool's start), then the fastest
-of ``repeats`` calls.  Both libraries are timed by the same function.
+of ``repeats`` calls; programs whose times are compared are timed in interleaved rounds (``timed_rounds``).  Both
+libraries are timed by the same function.
 """
 
 from __future__ import annotations
@@ -23,17 +24,30 @@ def check_repeats(repeats: int) -> None:
 def timed(fn, *args, repeats: int = 2) -> tuple[float, float]:
     """``(run seconds, compile seconds)`` of ``jax.jit(fn)(*args)``: the fastest of ``repeats`` calls after one
     untimed call."""
+    return timed_rounds({"": (fn, *args)}, repeats=repeats)[""]
+
+
+def timed_rounds(programs: dict, repeats: int = 2) -> dict[str, tuple[float, float]]:
+    """``{name: (run seconds, compile seconds)}`` of ``jax.jit(fn)(*args)`` for each ``name: (fn, *args)``.
+
+    All are compiled first; then one untimed call of each, then ``repeats`` rounds in which each program runs
+    once, in turn; each keeps its fastest call.  Programs compared with each other (a run and its parts, two
+    settings) are so timed minutes apart at most and in the same rounds: a shared host whose speed drifts by
+    15-30% over minutes slows them alike instead of biasing their ratio.
+    """
     check_repeats(repeats)
-    t = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t
-    jax.block_until_ready(compiled(*args))
-    best = float("inf")
-    for _ in range(repeats):
+    compiled, out = {}, {}
+    for name, (fn, *args) in programs.items():
         t = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t)
-    return best, compile_s
+        compiled[name] = jax.jit(fn).lower(*args).compile(), args
+        out[name] = [float("inf"), time.perf_counter() - t]
+    for timed_round in range(repeats + 1):  # round 0 is the untimed one
+        for name, (program, args) in compiled.items():
+            t = time.perf_counter()
+            jax.block_until_ready(program(*args))
+            if timed_round:
+                out[name][0] = min(out[name][0], time.perf_counter() - t)
+    return {name: (best, compile_s) for name, (best, compile_s) in out.items()}
 
 
 def time_agents(algo, agents, steps: int, out: dict, repeats: int = 2) -> dict:

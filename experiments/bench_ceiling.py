@@ -347,7 +347,7 @@ def update_alone(agents) -> dict:
         for n in agents:
             n_updates = max(250, 2000 // n)
             shared, _ = bench_ddpg.configs(env, control.default_backend(env), 250 + n_updates, 250, 10_000)
-            secs = bench_ddpg.parts(shared, n, repeats=2)["update"]
+            secs = bench_ddpg.parts(shared, n, repeats=2, names=("update",))["update"]
             keys = jax.random.split(jax.random.key(0), n)
             ts = jax.eval_shape(jax.vmap(lambda k: ddpg.init(shared, k)), keys)
             B, O, d = shared.batch_size, shared.obs_size, shared.action_size
@@ -364,7 +364,7 @@ def update_alone(agents) -> dict:
     for n in agents:
         n_updates = max(240, 2000 // n // 20 * 20)
         shared, _ = bench_ddqn.configs(1000 + n_updates)
-        secs = bench_ddqn.parts(shared, n, repeats=2)["update"]
+        secs = bench_ddqn.parts(shared, n, repeats=2, names=("update",))["update"]
         net = ddqn.network(shared)
         keys = jax.random.split(jax.random.key(0), n)
         ts = jax.eval_shape(jax.vmap(lambda k: ddqn.init(shared, net, k)), keys)

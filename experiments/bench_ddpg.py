@@ -19,7 +19,8 @@ batch 64, buffer 10,000, 250 uniform-action warm-up steps, then one gradient ste
 Gaussian noise 0.2, Adam 1e-3 for both nets, no critic L2.  Each env's default backend
 (``ecjax.envs.control.default_backend``; ``--backend`` for another: rejax needs one of Brax's).  Writes
 ``results/bench_ddpg/benchmark.json`` and ``scaling.png`` (``--name`` picks the sub-folder).  Every time is
-the fastest of ``--repeats`` calls after an untimed one (``_timing.py``; rejax's alike).
+the fastest of ``--repeats`` calls after an untimed one (``_timing.py``; rejax's alike); at each agent count
+ecjax's run, its parts and its paper settings are timed in the same interleaved rounds.
 
     python experiments/bench_ddpg.py --rejax-python .venv-rejax/bin/python
     # what results/bench_ddpg/ holds: one env per core, both libraries pinned alike
@@ -41,12 +42,14 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from _timing import random_rows, timed
+from _timing import random_rows, timed, timed_rounds
 
 from ecjax import prng
 from ecjax.deep import ddpg, replay
 from ecjax.envs import control
 from ecjax.sweeps.store import provenance, save_json
+
+PARTS = ("env", "update")
 
 
 def configs(env: str, backend: str, steps: int, learning_starts: int, buffer_size: int):
@@ -59,14 +62,18 @@ def configs(env: str, backend: str, steps: int, learning_starts: int, buffer_siz
     return shared, paper
 
 
-def end_to_end(cfg, n: int, repeats: int) -> tuple[float, float]:
-    """``jit(vmap(train))`` over n agents' keys, as research code (and rejax's benchmark) calls it."""
-    return timed(jax.vmap(ddpg.train, in_axes=(None, 0)), cfg, jax.random.split(jax.random.key(0), n),
-                 repeats=repeats)
+def end_to_end(cfg, n: int) -> tuple:
+    """``(fn, cfg, keys)``: ``vmap(train)`` over n agents' keys, as research code (and rejax's benchmark) calls it."""
+    return jax.vmap(ddpg.train, in_axes=(None, 0)), cfg, jax.random.split(jax.random.key(0), n)
 
 
-def parts(cfg, n: int, repeats: int) -> dict[str, float]:
-    """Seconds for the env stepping alone and the network updates alone (n agents vmapped), each as the learner
+def parts(cfg, n: int, repeats: int, names=PARTS) -> dict[str, float]:
+    """Seconds for the parts in ``names`` alone (n agents vmapped), timed in rounds: see :func:`part_programs`."""
+    return {name: s for name, (s, _) in timed_rounds(part_programs(cfg, n, names), repeats).items()}
+
+
+def part_programs(cfg, n: int, names=PARTS) -> dict[str, tuple]:
+    """``{name: (fn, keys)}`` for the env stepping alone and the network updates alone, each as the learner
     runs it: its random numbers (``prng.fast``, as ``train`` wraps its key), and its ``update`` (a batch
     sampled from the buffer, the critic target, the critic and actor gradients, Adam, the soft targets) on a
     buffer of random transitions that grows as the run's does, so that no batch is loop-invariant and each
@@ -105,8 +112,8 @@ def parts(cfg, n: int, repeats: int) -> dict[str, float]:
         ts, _ = jax.lax.scan(body, ts, jnp.arange((T - cfg.learning_starts) // unit * burst))
         return jax.tree.leaves(ts.actor)[0].sum()
 
-    return {name: timed(jax.vmap(f), keys, repeats=repeats)[0] for name, f in (("env", env_only),
-                                                                                ("update", update_only))}
+    fns = {"env": env_only, "update": update_only}
+    return {name: (jax.vmap(fns[name]), keys) for name in names}
 
 
 def backend_rates(env: str, repeats: int, n_envs: int = 64, steps: int = 500) -> dict[str, float]:
@@ -184,21 +191,24 @@ def main(argv=None):
         backend = a.backend or control.default_backend(env)
         shared, paper = configs(env, backend, a.steps, a.learning_starts, a.buffer_size)
         rows = {}
-        for n in a.agents:
-            e2e, comp = end_to_end(shared, n, a.repeats)
-            pt = parts(shared, n, a.repeats)
-            rows[str(n)] = {
-                "ecjax_agent_steps_per_s": n * a.steps / e2e, "ecjax_compile_s": comp,
-                "env_alone_steps_per_s": n * a.steps / pt["env"],
-                "update_alone_updates_per_s": n * (a.steps - a.learning_starts) / pt["update"],
-                "overhead_vs_parts": e2e / (pt["env"] + pt["update"]) - 1.0,
-            }
-            print(env, n, json.dumps(rows[str(n)]), flush=True)
-        for n in a.paper_agents:
-            for c, cfg in paper.items():
-                e2e, comp = end_to_end(cfg, n, a.repeats)
-                rows.setdefault(str(n), {})[f"paper_{c}_agent_steps_per_s"] = n * a.steps / e2e
-                print(env, n, c, f"{n * a.steps / e2e:.0f} agent-steps/s (paper setting)", flush=True)
+        for n in sorted(set(a.agents) | set(a.paper_agents)):
+            # the run, its parts and the paper settings in the same rounds: their ratios are what the table reports
+            programs = {"run": end_to_end(shared, n), **part_programs(shared, n)} if n in a.agents else {}
+            if n in a.paper_agents:
+                programs.update({f"paper_{c}": end_to_end(cfg, n) for c, cfg in paper.items()})
+            secs = timed_rounds(programs, a.repeats)
+            row = rows.setdefault(str(n), {})
+            if n in a.agents:
+                (e2e, comp), env_s, update_s = secs["run"], secs["env"][0], secs["update"][0]
+                row.update({
+                    "ecjax_agent_steps_per_s": n * a.steps / e2e, "ecjax_compile_s": comp,
+                    "env_alone_steps_per_s": n * a.steps / env_s,
+                    "update_alone_updates_per_s": n * (a.steps - a.learning_starts) / update_s,
+                    "overhead_vs_parts": e2e / (env_s + update_s) - 1.0,
+                })
+            for c in paper if n in a.paper_agents else ():
+                row[f"paper_{c}_agent_steps_per_s"] = n * a.steps / secs[f"paper_{c}"][0]
+            print(env, n, json.dumps(row), flush=True)
         if a.rejax_python:
             rj = rejax_rates(a.rejax_python, env, backend, a.agents, a.steps, a.learning_starts, a.buffer_size,
                              a.repeats)

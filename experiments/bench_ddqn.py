@@ -12,7 +12,8 @@ At 1, 8, 32 and 128 agents (one env each, vmapped by ``sweep``), for the same nu
 
 The shared setting is rejax's shape of DQN: MLP (64, 64) ReLU on the flattened frame, one gradient
 step per env step, batch 32, buffer 10,000, 1,000 warm-up steps, target period 1,000, Adam 1e-4.
-Every time is the fastest of ``--repeats`` calls after an untimed one (``_timing.py``; rejax's alike).
+Every time is the fastest of ``--repeats`` calls after an untimed one (``_timing.py``; rejax's alike); at each
+agent count ecjax's run, its parts and its paper setting are timed in the same interleaved rounds.
 ecjax's paper setting (MinAtar's convolutional network, one update per 4 env steps) is measured
 too, end to end.  Writes ``results/bench_ddqn/benchmark.json`` and ``scaling.png``.
 
@@ -29,13 +30,14 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from _timing import random_rows, timed
+from _timing import random_rows, timed_rounds
 
 from ecjax import prng
 from ecjax.deep import ddqn, replay
 from ecjax.sweeps.store import provenance, save_json
 
 GAME = "Breakout-MinAtar"
+PARTS = ("env", "forward", "update")
 
 
 def configs(steps: int):
@@ -47,18 +49,22 @@ def configs(steps: int):
     return shared, paper
 
 
-def end_to_end(cfg, n: int, repeats: int) -> float:
-    """``jit(vmap(train))`` over n agents' keys, as research code (and rejax's benchmark) calls it.
+def end_to_end(cfg, n: int) -> tuple:
+    """``(fn, cfg, keys)``: ``vmap(train)`` over n agents' keys, as research code (and rejax's benchmark) calls it.
 
     (``sweep`` runs the same function; it pads a lone agent to two for bitwise reproducibility,
     which would double the n = 1 figure's work.)
     """
-    keys = jax.random.split(jax.random.key(0), n)
-    return timed(jax.vmap(ddqn.train, in_axes=(None, 0)), cfg, keys, repeats=repeats)[0]
+    return jax.vmap(ddqn.train, in_axes=(None, 0)), cfg, jax.random.split(jax.random.key(0), n)
 
 
-def parts(cfg, n: int, repeats: int) -> dict[str, float]:
-    """Seconds for the env alone, the acting forward passes alone, the updates alone (n agents vmapped), each as
+def parts(cfg, n: int, repeats: int, names=PARTS) -> dict[str, float]:
+    """Seconds for the parts in ``names`` alone (n agents vmapped), timed in rounds: see :func:`part_programs`."""
+    return {name: s for name, (s, _) in timed_rounds(part_programs(cfg, n, names), repeats).items()}
+
+
+def part_programs(cfg, n: int, names=PARTS) -> dict[str, tuple]:
+    """``{name: (fn, keys)}`` for the env alone, the acting forward passes alone, the updates alone, each as
     the learner runs it: its random numbers (``prng.fast``, as ``train`` wraps its key), and its ``update``
     (a batch sampled from the buffer, the double-Q targets, the gradient step, the target sync) on a buffer
     of random transitions that grows as the run's does, so that no batch is loop-invariant and each update
@@ -104,8 +110,8 @@ def parts(cfg, n: int, repeats: int) -> dict[str, float]:
         ts, _ = jax.lax.scan(body, ts, jnp.arange(n_updates))
         return jax.tree.leaves(ts.params)[0].sum()
 
-    return {name: timed(jax.vmap(f), keys, repeats=repeats)[0] for name, f in
-            (("env", env_only), ("forward", forward_only), ("update", update_only))}
+    fns = {"env": env_only, "forward": forward_only, "update": update_only}
+    return {name: (jax.vmap(fns[name]), keys) for name in names}
 
 
 def main(argv=None):
@@ -128,9 +134,11 @@ def main(argv=None):
 
     rows = {}
     for n in a.agents:
-        t_e2e = end_to_end(shared, n, a.repeats)
-        t_paper = end_to_end(paper, n, a.repeats)
-        pt = parts(shared, n, a.repeats)
+        # the run, its parts and the paper setting in the same rounds: their ratios are what the table reports
+        secs = {name: s for name, (s, _) in timed_rounds({"run": end_to_end(shared, n), "paper": end_to_end(paper, n),
+                                                           **part_programs(shared, n)}, a.repeats).items()}
+        t_e2e, t_paper = secs.pop("run"), secs.pop("paper")
+        pt = secs
         overhead = 1.0 - sum(pt.values()) / t_e2e
         rows[str(n)] = {
             "ecjax_shared_setting": n * a.steps / t_e2e,
