@@ -1,7 +1,9 @@
 """Test configuration: the exact engine is checked in float64."""
 
 import os
+import sys
 import tempfile
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -10,6 +12,8 @@ import pytest
 from ecjax import host
 
 jax.config.update("jax_enable_x64", True)
+# The experiment scripts (and their shared _timing module) are imported by name, as they import each other.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 # Many tests compile the same program more than once (an agent alone at its sweep's width, a rerun of
 # a row): a compilation cache for this test session only (a fresh folder) compiles each once.
 jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="ecjax-test-xla-cache-"))

@@ -6,7 +6,6 @@ flags the same way (argparse's exit status 2).
 """
 
 import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -174,7 +173,6 @@ def test_bad_input_is_refused_with_the_argument_named_and_nothing_written(name, 
     assert any(s in msg for s in (f"'{arg}'", f"argument {arg}", f"{arg}()")), msg
 
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 SCRIPTS = [
     ("cliff_learning", ["--seeds", "1"], "--seeds"),
     ("cliff_learning", ["--steps", "1000", "--eval-every", "300"], "--eval-every"),

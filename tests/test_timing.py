@@ -1,0 +1,38 @@
+"""The benchmarks' timing (``experiments/_timing.py``): what every figure in results/benchmarks is measured by."""
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from _timing import check_repeats, timed, timed_rounds
+
+
+def _calls(log, name):
+    def fn(x):
+        jax.debug.callback(lambda: log.append(name))
+        return x + 1.0
+    return fn
+
+
+def test_timed_rounds_runs_each_program_once_per_round_in_turn_after_one_untimed_round():
+    # A run and its parts timed minutes apart on a drifting host biased their ratio (negative "overheads").
+    log = []
+    out = timed_rounds({"run": (_calls(log, "run"), jnp.zeros(3)), "part": (_calls(log, "part"), jnp.ones(2))},
+                       repeats=2)
+    assert log == ["run", "part"] * 3
+    assert list(out) == ["run", "part"]
+    assert all(s > 0 and c > 0 for s, c in out.values())
+
+
+def test_timed_is_one_program_s_rounds():
+    log = []
+    seconds, compile_s = timed(_calls(log, "only"), jnp.zeros(3), repeats=3)
+    assert log == ["only"] * 4 and seconds > 0 and compile_s > 0
+
+
+@pytest.mark.parametrize("repeats", [0, -1, True, 2.0])
+def test_repeats_must_be_a_positive_int(repeats):
+    with pytest.raises(ValueError, match="argument 'repeats' must be an int >= 1"):
+        timed_rounds({"a": (_calls([], "a"), jnp.zeros(1))}, repeats=repeats)
+    with pytest.raises(ValueError, match="argument 'repeats'"):
+        check_repeats(repeats)
