@@ -13,6 +13,10 @@ randint, bernoulli, categorical, choice, split and fold_in).  Where its premise 
 implementation, or the non-partitionable layout) :func:`fast` returns the key unchanged.  A learner calls it
 on its own key and never returns the re-wrapped key; research code (and the benchmarks, which time a
 learner's parts with the learner's own random numbers) calls it the same way.
+
+:func:`normal` is ``jax.random.normal``, bit for bit, drawn as one flat vector: XLA:CPU vectorises the
+normal's inverse error function along the minor axis, which for σ-DDPG's noise draws ``[D, B, d]`` is an
+action's few dimensions.
 """
 
 from __future__ import annotations
@@ -81,3 +85,15 @@ def fast(key: jax.Array) -> jax.Array:
             or str(jax.random.key_impl(key)) != "threefry2x32"):
         return key  # a raw uint32 key, another implementation, or the other layout: as it is
     return jax.random.wrap_key_data(jax.random.key_data(key), impl=UNROLLED)
+
+
+def normal(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> jax.Array:
+    """``jax.random.normal(key, shape, dtype)``, bit for bit (any key), drawn flat and reshaped.
+
+    JAX draws a shape's bits as its flattened size and transforms them elementwise, so the numbers are the
+    same; only the loop XLA:CPU compiles changes.  With a narrow minor axis (HalfCheetah's 6 action
+    dimensions in ``[agents, D, B, 6]``) its inverse error function ran at 22 ns per number against 5 ns
+    flat, and Expected σ-DDPG's two sets of noise draws cost as much as a whole plain DDPG update.
+    """
+    return jax.random.normal(key, (int(np.prod(shape)),), dtype).reshape(shape)
+

@@ -46,3 +46,14 @@ def test_the_unrolled_key_is_one_and_other_keys_are_left_alone():
     assert "threefry2x32_unrolled" in repr(jax.random.key_impl(prng.fast(k)))
     rbg = jax.random.key(5, impl="rbg")
     assert prng.fast(rbg) is rbg
+
+
+def test_prng_normal_is_jax_random_normal_bit_for_bit_for_any_key_and_shape():
+    # drawn flat and reshaped (a narrow minor axis ran XLA:CPU's erf_inv 4-5x slower): the same numbers
+    shapes, dtypes = [(), (1,), (10, 64, 6), (3, 1, 17)], (jnp.float32, jnp.float64)
+    keys = jax.random.split(jax.random.key(4), 3)
+    pairs = lambda k: [(prng.normal(kk, s, dt), jax.random.normal(kk, s, dt))
+                       for kk in (k, prng.fast(k)) for s in shapes for dt in dtypes]
+    for ours, theirs in jax.jit(jax.vmap(pairs))(keys):
+        assert ours.dtype == theirs.dtype and ours.shape == theirs.shape
+        np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))

@@ -393,7 +393,7 @@ def normalize(st: RunningStats, obs: jax.Array) -> jax.Array:
 def noise_step(cfg: DDPGConfig, key, n_prev):
     """The next exploration noise ``n_t`` given ``n_{t-1}``: N(0, σ²) i.i.d., or Ornstein-Uhlenbeck
     ``n_t = n_{t-1} - θ n_{t-1} dt + σ √dt ε``.  Shapes follow ``n_prev``; any leading draw axes broadcast."""
-    eps = jax.random.normal(key, n_prev.shape, n_prev.dtype)
+    eps = prng.normal(key, n_prev.shape, n_prev.dtype)
     if cfg.noise == "gaussian":
         return cfg.sigma * eps
     return n_prev - cfg.ou_theta * n_prev * cfg.ou_dt + cfg.sigma * jnp.sqrt(cfg.ou_dt) * eps
@@ -651,7 +651,7 @@ def _episodes(cfg: DDPGConfig, actor, obs_stats, key, sig, steps: int):
     def step(carry):
         i, state, t, score, ended = carry
         mu = actor_net.apply(actor, normalize(obs_stats, state.obs))
-        a = perturb(mu, sig * jax.random.normal(jax.random.fold_in(k_run, i), mu.shape, mu.dtype))
+        a = perturb(mu, sig * prng.normal(jax.random.fold_in(k_run, i), mu.shape, mu.dtype))
         nxt, t, terminated, truncated = step_envs(cfg, state, t, a)
         # An ended episode's env keeps stepping (its state is never used again); its score is frozen.
         score = jnp.where(ended, score, score + nxt.reward)
@@ -783,7 +783,7 @@ def rollout(cfg: DDPGConfig, actor, obs_stats, key, sigma, steps: int) -> dict[s
     def step(carry, i):
         state, t = carry
         mu = actor_net.apply(actor, normalize(stats, state.obs))
-        a = perturb(mu, sigma * jax.random.normal(jax.random.fold_in(k_run, i), mu.shape, mu.dtype))
+        a = perturb(mu, sigma * prng.normal(jax.random.fold_in(k_run, i), mu.shape, mu.dtype))
         nxt, t, terminated, truncated = step_envs(cfg, state, t, a)
         unbatched = jax.tree.map(lambda x: x[0], nxt)
         return (nxt, t), {"state": unbatched, "reward": nxt.reward[0], "done": (terminated | truncated)[0]}
