@@ -96,4 +96,3 @@ def normal(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> jax.Arr
     flat, and Expected σ-DDPG's two sets of noise draws cost as much as a whole plain DDPG update.
     """
     return jax.random.normal(key, (int(np.prod(shape)),), dtype).reshape(shape)
-

@@ -237,7 +237,8 @@ print(json.dumps([loaded, len(palette), type(sys.modules["seaborn"]).__name__, s
 """
 
 
-@pytest.mark.parametrize("first, loaded", [("", []), ("import seaborn", ["matplotlib.figure", "seaborn.relational"])])
+@pytest.mark.parametrize("first, loaded", [("", []),
+                                           ("import seaborn", ["matplotlib.figure", "seaborn.relational"])])
 def test_an_alpha_ddqn_config_defers_gymnax_s_plotting_imports_to_their_first_use(first, loaded):
     # gymnax imports seaborn and pyplot for its render methods alone: 1.5 s of a config's 2 s start-up.
     # Deferred, they load at their first use; imported by the user before, they are left as they were.

@@ -54,6 +54,8 @@ def test_prng_normal_is_jax_random_normal_bit_for_bit_for_any_key_and_shape():
     keys = jax.random.split(jax.random.key(4), 3)
     pairs = lambda k: [(prng.normal(kk, s, dt), jax.random.normal(kk, s, dt))
                        for kk in (k, prng.fast(k)) for s in shapes for dt in dtypes]
-    for ours, theirs in jax.jit(jax.vmap(pairs))(keys):
+    rbg = jax.random.key(4, impl="rbg")
+    rbg_pairs = [(prng.normal(rbg, s), jax.random.normal(rbg, s)) for s in shapes]
+    for ours, theirs in jax.jit(jax.vmap(pairs))(keys) + rbg_pairs:
         assert ours.dtype == theirs.dtype and ours.shape == theirs.shape
         np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))

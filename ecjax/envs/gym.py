@@ -89,10 +89,10 @@ def import_gymnax():
 
     gymnax's package imports every environment, and its Pong, Catch and Rooms modules
     import ``seaborn`` and ``matplotlib.pyplot`` for their ``render`` methods alone.
-    Those two, unless already imported, are stood in for in ``sys.modules`` by
-    :class:`DeferredModule`\ s that import the real module at their first attribute
-    access, so rendering and a later ``import seaborn`` behave as before: only the
-    import time changes.  The tabular half of ecjax never calls this.
+    Those two, unless already imported, are stood in for in ``sys.modules`` by stand-ins
+    (:class:`DeferredModule`) that import the real module at their first attribute access,
+    so rendering and a later ``import seaborn`` behave as before: only the import time
+    changes.  The tabular half of ecjax never calls this.
     """
     if "gymnax" not in sys.modules:
         for name in _PLOTTING:
