@@ -87,7 +87,7 @@ def fast(key: jax.Array) -> jax.Array:
     return jax.random.wrap_key_data(jax.random.key_data(key), impl=UNROLLED)
 
 
-def normal(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> jax.Array:
+def normal(key: jax.Array, shape: tuple[int, ...], dtype=float) -> jax.Array:
     """``jax.random.normal(key, shape, dtype)``, bit for bit (any key), drawn flat and reshaped.
 
     JAX draws a shape's bits as its flattened size and transforms them elementwise, so the numbers are the
