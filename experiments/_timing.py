@@ -50,6 +50,11 @@ def timed_rounds(programs: dict, repeats: int = 2) -> dict[str, tuple[float, flo
     return {name: (best, compile_s) for name, (best, compile_s) in out.items()}
 
 
+def fastest(programs: dict, repeats: int = 2) -> dict[str, float]:
+    """``{name: run seconds}`` of :func:`timed_rounds` (the compile seconds dropped)."""
+    return {name: seconds for name, (seconds, _) in timed_rounds(programs, repeats).items()}
+
+
 def time_agents(algo, agents, steps: int, out: dict, repeats: int = 2) -> dict:
     """rejax: ``jit(vmap(algo.train))`` at each agent count; fills ``out["compile_s"]`` and
     ``out["agent_steps_per_s"]`` per agent count, adds versions."""

@@ -42,7 +42,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from _timing import random_rows, timed, timed_rounds
+from _timing import fastest, random_rows, timed, timed_rounds
 
 from ecjax import prng
 from ecjax.deep import ddpg, replay
@@ -69,7 +69,7 @@ def end_to_end(cfg, n: int) -> tuple:
 
 def parts(cfg, n: int, repeats: int, names=PARTS) -> dict[str, float]:
     """Seconds for the parts in ``names`` alone (n agents vmapped), timed in rounds: see :func:`part_programs`."""
-    return {name: s for name, (s, _) in timed_rounds(part_programs(cfg, n, names), repeats).items()}
+    return fastest(part_programs(cfg, n, names), repeats)
 
 
 def part_programs(cfg, n: int, names=PARTS) -> dict[str, tuple]:

@@ -30,7 +30,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from _timing import random_rows, timed_rounds
+from _timing import fastest, random_rows
 
 from ecjax import prng
 from ecjax.deep import ddqn, replay
@@ -60,7 +60,7 @@ def end_to_end(cfg, n: int) -> tuple:
 
 def parts(cfg, n: int, repeats: int, names=PARTS) -> dict[str, float]:
     """Seconds for the parts in ``names`` alone (n agents vmapped), timed in rounds: see :func:`part_programs`."""
-    return {name: s for name, (s, _) in timed_rounds(part_programs(cfg, n, names), repeats).items()}
+    return fastest(part_programs(cfg, n, names), repeats)
 
 
 def part_programs(cfg, n: int, names=PARTS) -> dict[str, tuple]:
@@ -135,10 +135,9 @@ def main(argv=None):
     rows = {}
     for n in a.agents:
         # the run, its parts and the paper setting in the same rounds: their ratios are what the table reports
-        secs = {name: s for name, (s, _) in timed_rounds({"run": end_to_end(shared, n), "paper": end_to_end(paper, n),
-                                                           **part_programs(shared, n)}, a.repeats).items()}
-        t_e2e, t_paper = secs.pop("run"), secs.pop("paper")
-        pt = secs
+        pt = fastest({"run": end_to_end(shared, n), "paper": end_to_end(paper, n), **part_programs(shared, n)},
+                     a.repeats)
+        t_e2e, t_paper = pt.pop("run"), pt.pop("paper")
         overhead = 1.0 - sum(pt.values()) / t_e2e
         rows[str(n)] = {
             "ecjax_shared_setting": n * a.steps / t_e2e,

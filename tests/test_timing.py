@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from _timing import check_repeats, timed, timed_rounds
+from _timing import check_repeats, fastest, timed, timed_rounds
 
 
 def _calls(log, name):
@@ -36,3 +36,8 @@ def test_repeats_must_be_a_positive_int(repeats):
         timed_rounds({"a": (_calls([], "a"), jnp.zeros(1))}, repeats=repeats)
     with pytest.raises(ValueError, match="argument 'repeats'"):
         check_repeats(repeats)
+
+
+def test_fastest_is_the_rounds_run_seconds():
+    out = fastest({"a": (_calls([], "a"), jnp.zeros(2)), "b": (_calls([], "b"), jnp.zeros(2))}, repeats=1)
+    assert list(out) == ["a", "b"] and all(isinstance(s, float) and s > 0 for s in out.values())
