@@ -12,8 +12,8 @@ queue on device 0: a native-MuJoCo env step loop ran 2× slower on two devices t
 ``ctypes`` mirrors of ``xla/ffi/api/c_api.h`` (API 0.x, the header jaxlib ships at ``jax.ffi.include_dir()``),
 hands ``fn`` read-only numpy views of the argument buffers (no copy), and copies ``fn``'s results into XLA's
 result buffers, checking their tree structure, shapes and dtypes.  A Python exception becomes an XLA error
-carrying its message (the jitted call raises it).  ``ctypes`` takes the GIL for the call; ``fn`` should release it for long work
-(MuJoCo's ``mj_step`` does), or calls from several devices run one at a time.
+carrying its message (the jitted call raises it).  ``ctypes`` takes the GIL for the call; ``fn`` should release it
+for long work (MuJoCo's ``mj_step`` does), or calls from several devices run one at a time.
 
 Off the CPU (a GPU backend) the same call lowers to ``jax.pure_callback``, which moves the data to the host.
 """
@@ -82,10 +82,43 @@ class _List(ctypes.Structure):  # XLA_FFI_Args and XLA_FFI_Rets
                 ("types", ctypes.POINTER(ctypes.c_int)), ("items", ctypes.POINTER(ctypes.c_void_p))]
 
 
+class _Attrs(ctypes.Structure):  # XLA_FFI_Attrs
+    _fields_ = [("struct_size", ctypes.c_size_t), ("extension_start", ctypes.c_void_p), ("size", ctypes.c_int64),
+                ("types", ctypes.POINTER(ctypes.c_int)), ("names", ctypes.c_void_p),
+                ("attrs", ctypes.POINTER(ctypes.c_void_p))]
+
+
+class _Scalar(ctypes.Structure):  # XLA_FFI_Scalar, an attribute's value
+    _fields_ = [("dtype", ctypes.c_int), ("value", ctypes.c_void_p)]
+
+
 class _CallFrame(ctypes.Structure):
     _fields_ = [("struct_size", ctypes.c_size_t), ("extension_start", ctypes.POINTER(_ExtensionBase)),
                 ("api", ctypes.POINTER(_Api)), ("ctx", ctypes.c_void_p), ("stage", ctypes.c_int),
-                ("args", _List), ("rets", _List)]  # attrs and future follow; not read
+                ("args", _List), ("rets", _List), ("attrs", _Attrs)]  # future follows; not read
+
+
+def ffi_layout() -> dict[str, int]:
+    """Byte offsets and sizes in XLA's FFI structs (API 0.x, this platform's C layout), from the mirrors above: what a
+    handler compiled elsewhere reads (:mod:`ecjax.envs.mujoco_kernels` checks its constants against these)."""
+    at = lambda outer, field, inner=None, sub=None: getattr(outer, field).offset + (
+        0 if inner is None else getattr(inner, sub).offset)
+    return {
+        "frame.extension_start": at(_CallFrame, "extension_start"), "frame.api": at(_CallFrame, "api"),
+        "frame.stage": at(_CallFrame, "stage"), "frame.args.items": at(_CallFrame, "args", _List, "items"),
+        "frame.rets.items": at(_CallFrame, "rets", _List, "items"),
+        "frame.attrs.attrs": at(_CallFrame, "attrs", _Attrs, "attrs"),
+        "buffer.data": at(_Buffer, "data"), "buffer.rank": at(_Buffer, "rank"), "buffer.dims": at(_Buffer, "dims"),
+        "extension.type": at(_ExtensionBase, "type"), "metadata_extension.metadata": at(_MetadataExtension, "metadata"),
+        "metadata.api_version.major_version": at(_Metadata, "api_version", _ApiVersion, "major_version"),
+        "metadata.api_version.minor_version": at(_Metadata, "api_version", _ApiVersion, "minor_version"),
+        "metadata.traits": at(_Metadata, "traits"),
+        "api.api_version.major_version": at(_Api, "api_version", _ApiVersion, "major_version"),
+        "api.error_create": at(_Api, "error_create"), "scalar.value": at(_Scalar, "value"),
+        "error_create_args.size": ctypes.sizeof(_ErrorCreateArgs),
+        "error_create_args.message": at(_ErrorCreateArgs, "message"),
+        "error_create_args.errc": at(_ErrorCreateArgs, "errc"),
+    }
 
 
 _Handler = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.POINTER(_CallFrame))  # XLA_FFI_Error* (XLA_FFI_CallFrame*)

@@ -7,7 +7,7 @@ shape one of the learners multiplies, timed three ways inside one compiled loop 
 no dispatch from Python is timed):
 
 * ``xla``: ``jnp.einsum``, as the learners write their layers (jaxlib 0.10.2 hands it to YNNPACK);
-* ``dot`` and ``blocked``: Numba kernels (``pip install -e '.[bench]'``) called through JAX's typed FFI
+* ``dot`` and ``blocked``: Numba kernels called through JAX's typed FFI
   (``jax.ffi.ffi_call``; the handler reads XLA's call frame itself, so nothing is compiled at install).  ``dot``
   is the textbook loop, one dot product per output, its reduction over K vectorised (fast math); ``blocked``
   keeps four output rows in registers and streams the weights once per four rows, vectorised over N.
@@ -204,7 +204,7 @@ def main(argv=None):
     try:
         capsules = kernels()
     except ImportError as e:
-        p.error(f"needs Numba: pip install -e '.[bench]' ({e})")
+        p.error(f"needs Numba (a dependency of ecjax): pip install -e . ({e})")
     for name, capsule in capsules.items():
         jax.ffi.register_ffi_target(name, capsule, platform="cpu")
     t0 = time.perf_counter()

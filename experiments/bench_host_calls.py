@@ -3,14 +3,18 @@
 Native MuJoCo runs on the host through one call per env step (``ecjax.envs.mujoco``).  This times, per task,
 ``--envs`` envs stepped ``--steps`` times with random actions in one ``jit(lax.scan)``, through each bridge:
 
-* ``ffi``: ``ecjax.host_call.HostFunction`` (an XLA FFI target; the default);
-* ``pure_callback``: ``jax.pure_callback``, which first copies each call's arguments onto CPU device 0;
+* ``compiled`` (the default): reset and step as XLA FFI handlers compiled by Numba (``ecjax.envs.mujoco_kernels``:
+  no Python, no GIL on the call);
+* ``ffi``: the Python engine through ``ecjax.host_call.HostFunction`` (an XLA FFI target with a ``ctypes`` handler);
+* ``pure_callback``: the Python engine through ``jax.pure_callback``, which first copies each call's arguments onto
+  CPU device 0;
 
 laid out as one device (every env in one call), two forced host devices (``shard_map``: half the envs each, each
 device's block calling from its own thread) and two processes of one device each (pinned to a core each, started
 together, half the envs each: two Pythons, two GILs).  Also the bare cost of a call that does nothing, through
 each bridge, on one device and on two.  The programs of one process are timed in the same interleaved rounds
-(``experiments/_timing.py``); the two bridges are checked to give the same physics bits at the same layout.
+(``experiments/_timing.py``); the bridges are checked to give the same physics bits at the same layout.  The no-op
+call is timed through the two Python bridges.
 Writes ``results/benchmarks/host_calls.{json,md}``.
 
     python experiments/bench_host_calls.py                  # ~4 minutes on 2 cores
@@ -27,7 +31,8 @@ from pathlib import Path
 
 from _timing import timed_rounds, workers
 
-BRIDGES = ("ffi", "pure_callback")
+BRIDGES = ("compiled", "ffi", "pure_callback")
+NOOP_BRIDGES = ("ffi", "pure_callback")
 
 
 def _programs(task_name: str, envs: int, steps: int, devices: int) -> dict:
@@ -46,7 +51,7 @@ def _programs(task_name: str, envs: int, steps: int, devices: int) -> dict:
                                                                   check_vma=False)
     out = {}
     for bridge in BRIDGES:
-        task = mujoco.make(task_name) if bridge == "ffi" else mujoco.MujocoTask(task_name, host_calls=bridge)
+        task = mujoco.make(task_name) if bridge == "compiled" else mujoco.MujocoTask(task_name, host_calls=bridge)
         st0 = control.strong(jax.jit(jax.vmap(task.reset))(jax.random.split(jax.random.key(0), envs)))
 
         def run(st, key, task=task):
@@ -86,7 +91,7 @@ def worker(a) -> dict:
         outs = {b: jax.jit(progs[(b, "env")][0])(*progs[(b, "env")][1:])[0] for b in BRIDGES}
         res[task] = {name: {"run_s": s, "compile_s": c, "per_s": a.envs * a.steps / s, "us_per_step": 1e6 * s / a.steps}
                      for name, (s, c) in times.items()}
-        res[task]["same_bits"] = bool(np.array_equal(np.asarray(outs["ffi"]), np.asarray(outs["pure_callback"])))
+        res[task]["same_bits"] = all(np.array_equal(np.asarray(outs[BRIDGES[0]]), np.asarray(outs[b])) for b in BRIDGES)
     return res
 
 
@@ -110,8 +115,8 @@ def markdown(rec) -> str:
              "| task | bridge | one device | two devices | two processes (together) | same bits |",
              "|---|---|---:|---:|---:|---|"]
     for task in rec["settings"]["tasks"]:
-        for kind in ("env", "noop"):
-            for b in BRIDGES:
+        for kind, bridges in (("env", BRIDGES), ("noop", NOOP_BRIDGES)):
+            for b in bridges:
                 name = f"{b}/{kind}"
                 one, two = rec["one_device"][task][name], rec["two_devices"][task][name]
                 runs = [q[task][name] for q in rec["two_processes"]]

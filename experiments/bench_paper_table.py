@@ -16,14 +16,15 @@ Each ``--variants`` entry is ``LAYOUT/BRIDGE``, timed one after the other per ta
 * layout ``devices``: one process, one host device per core (``ecjax.host.use_all_cores``), the sweep sharded over
   them; ``processes``: one process per core, pinned, one device each, the same sweep over all of them
   (``jax.distributed`` on loopback, as ``ecjax sweep --num-processes``): each process its own Python;
-* bridge ``ffi`` (``ecjax.host_call``, the default) or ``pure_callback``: how the jitted learner calls MuJoCo
+* bridge ``compiled`` (the default: handlers compiled by Numba, ``ecjax.envs.mujoco_kernels``), ``ffi`` (the Python
+  engine through ``ecjax.host_call``) or ``pure_callback``: how the jitted learner calls MuJoCo
   (``ecjax.envs.mujoco.MujocoTask(host_calls=...)``).
 
 Writes ``results/benchmarks/paper_table.json``.
 
     python experiments/bench_paper_table.py                 # ~10 minutes on 2 quiet cores
     python experiments/bench_paper_table.py --tasks halfcheetah --seeds 2 --steps 300 --out /tmp/r   # a look
-    python experiments/bench_paper_table.py --variants devices/ffi devices/pure_callback processes/ffi
+    python experiments/bench_paper_table.py --variants devices/compiled devices/ffi processes/compiled
     python experiments/bench_paper_table.py --env-side      # and the share of each run outside its updates
 """
 
@@ -40,7 +41,8 @@ from pathlib import Path
 from _timing import workers
 
 TASKS = ("halfcheetah", "hopper", "walker2d", "ant", "humanoid")
-VARIANTS = tuple(f"{layout}/{bridge}" for layout in ("devices", "processes") for bridge in ("ffi", "pure_callback"))
+VARIANTS = tuple(f"{layout}/{bridge}" for layout in ("devices", "processes")
+                 for bridge in ("compiled", "ffi", "pure_callback"))
 GOAL_HOURS, TABLE_STEPS = 3.0, 1_000_000
 
 
@@ -50,7 +52,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--steps", type=int, default=2_000, help="timed env steps per agent (a multiple of 100)")
     p.add_argument("--learning-starts", type=int, default=200)
-    p.add_argument("--variants", nargs="+", default=["devices/ffi"], choices=VARIANTS, metavar="LAYOUT/BRIDGE",
+    p.add_argument("--variants", nargs="+", default=["devices/compiled"], choices=VARIANTS, metavar="LAYOUT/BRIDGE",
                    help=f"how each task is run, each timed in turn (the first gives the table); of {VARIANTS}")
     p.add_argument("--env-side", action="store_true",
                    help="also time each task's first variant with the updates only in the last 100 steps: the share "
@@ -82,7 +84,7 @@ def run_task(a, task: str, bridge: str, learning_starts: int | None = None) -> d
                            updates_per_train=50, buffer_size=a.steps,
                            learning_starts=a.learning_starts if learning_starts is None else learning_starts,
                            eval_envs=1, eval_steps=10, test_sigmas=[])
-    env = mujoco.make(task) if bridge == "ffi" else mujoco.MujocoTask(task, host_calls=bridge)
+    env = mujoco.make(task) if bridge == "compiled" else mujoco.MujocoTask(task, host_calls=bridge)
     res = sweep(ddpg.train, cfg.replace(env=env), grid(criterion=[0, 1, 2]), seeds=a.seeds,
                 split_axes=("criterion",))
     n, t = len(res), res.timing

@@ -24,7 +24,6 @@ DP engine from each implementation's final q or q_α, and the mean final q agree
 
 Writes ``results/bench_tabular/benchmark.json`` (figures, ratios, the checks, provenance).
 
-    pip install -e '.[bench]'                # numba
     python experiments/bench_tabular.py      # ~3 minutes on 2 quiet cores
 """
 
@@ -345,7 +344,7 @@ def main(argv=None):
     try:
         import numba  # noqa: F401
     except ImportError:
-        p.error("the Numba baseline needs numba: pip install -e '.[bench]'")
+        p.error("the Numba baseline needs numba (a dependency of ecjax): pip install -e .")
 
     from ecjax.sweeps.store import provenance, save_json
 

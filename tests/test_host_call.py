@@ -89,23 +89,24 @@ def test_bad_arguments_are_refused():
     jax.jit(lambda x: host(F32, x)).lower(jnp.zeros(3, jnp.float32))
     with pytest.raises(ValueError, match="argument 'result_shape_dtypes' of same must have the structure of its first"):
         jax.jit(lambda x: host({"x": F32}, x)).lower(jnp.zeros(3, jnp.float32))
-    with pytest.raises(ValueError, match="argument 'host_calls' must be 'ffi' or 'pure_callback'"):
+    with pytest.raises(ValueError, match=r"argument 'host_calls' must be one of \['compiled', 'ffi', "
+                                         r"'pure_callback'\]; got 'pybind'"):
         native.MujocoTask("hopper", host_calls="pybind")
 
 
 def test_mujoco_steps_the_same_bits_through_either_bridge():
-    """The native MuJoCo task through the FFI bridge (the default) and through jax.pure_callback: the same
-    states, rewards and observations, bit for bit, over a vmapped 30-step rollout."""
+    """The native MuJoCo task's Python engine through the FFI bridge and through jax.pure_callback: the same
+    states, rewards and observations, bit for bit, over a vmapped 30-step rollout (tests/test_mujoco_kernels.py
+    compares the compiled kernels with both)."""
     keys = jax.random.split(jax.random.key(5), 3)
     runs = []
-    for task in (native.make("hopper"), native.MujocoTask("hopper", host_calls="pure_callback")):
+    for task in (native.MujocoTask("hopper", host_calls=h) for h in ("ffi", "pure_callback")):
         def rollout(key, task=task):
             def body(s, k):
                 s = task.step(s, jax.random.uniform(k, (task.action_size,), jnp.float32, -1.0, 1.0))
                 return s, (s.physics.raw, s.obs, s.reward)
             return jax.lax.scan(body, task.reset(key), jax.random.split(key, 30))[1]
         runs.append(jax.jit(jax.vmap(rollout))(keys))
-    assert native.make("hopper").host_calls == "ffi"
     for a, b in zip(*runs):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert len(np.unique(np.asarray(runs[0][2]))) > 10  # the envs moved

@@ -184,6 +184,10 @@ def asset_path(xml: str) -> str:
 # What crosses into and out of a step: every part of MuJoCo's state mj_step reads and advances, except the
 # inputs the task holds fixed (ctrl is set from the action each step; applied forces and mocap stay zero).
 STATE_SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS) | int(mujoco.mjtState.mjSTATE_WARMSTART)
+#: how jitted code calls MuJoCo (``MujocoTask(host_calls=...)``): ``"compiled"`` (the default), handlers compiled by
+#: Numba (:mod:`ecjax.envs.mujoco_kernels`: no Python, no GIL); ``"ffi"``, :class:`Engine` in Python through
+#: :class:`ecjax.host_call.HostFunction`; ``"pure_callback"``, the same through ``jax.pure_callback``
+HOST_CALLS = ("compiled", "ffi", "pure_callback")
 
 
 class Engine:
@@ -196,6 +200,7 @@ class Engine:
 
     def __init__(self, model: mujoco.MjModel, frame_skip: int, fields: tuple[str, ...]):
         self.model, self.frame_skip, self.fields = model, int(frame_skip), tuple(fields)
+        self.state_spec = STATE_SPEC
         self.nstate = mujoco.mj_stateSize(model, STATE_SPEC)
         probe = mujoco.MjData(model)
         self.shapes = {f: (int(np.asarray(getattr(probe, f)).size),) for f in self.fields}
@@ -304,9 +309,9 @@ class MujocoTask:
     """One task of :data:`SPECS` on native MuJoCo: ``reset(key)``, ``step(state, action)``,
     ``observation_size``, ``action_size`` (all jittable and vmappable; see the module docstring)."""
 
-    def __init__(self, name: str, host_calls: str = "ffi"):
-        if host_calls not in ("ffi", "pure_callback"):
-            raise ValueError(f"argument 'host_calls' must be 'ffi' or 'pure_callback'; got {host_calls!r}")
+    def __init__(self, name: str, host_calls: str = "compiled"):
+        if host_calls not in HOST_CALLS:
+            raise ValueError(f"argument 'host_calls' must be one of {list(HOST_CALLS)}; got {host_calls!r}")
         self.name, self.spec, self.host_calls = name, SPECS[name], host_calls
         self.model = mujoco.MjModel.from_xml_path(asset_path(self.spec.xml))
         self.engine = Engine(self.model, self.spec.frame_skip, self.spec.fields)
@@ -316,6 +321,10 @@ class MujocoTask:
         if host_calls == "ffi":
             self._ffi = {"reset": HostFunction(self._host_reset, f"mujoco.{name}.reset"),
                          "step": HostFunction(self._host_step, f"mujoco.{name}.step")}
+        elif host_calls == "compiled":
+            from ecjax.envs import mujoco_kernels  # Numba, imported only here
+
+            self._kernel = mujoco_kernels.Kernel(self.engine)
         self.dt = float(self.model.opt.timestep) * self.spec.frame_skip
         self.action_size = int(self.model.nu)
         lo, hi = self.model.actuator_ctrlrange.T
@@ -328,6 +337,8 @@ class MujocoTask:
     def abstract_reset(self):
         """``jax.eval_shape(reset)`` (what ddpg's config checks read)."""
         return self._reset_shape
+
+    _argument_dtypes = {"reset": (jnp.float32, jnp.float32), "step": (jnp.uint32, jnp.float32)}
 
     # The two host calls: shapes of one env; under vmap JAX adds the batch axes ("broadcast_all").
     def _physics_shapes(self):
@@ -343,11 +354,18 @@ class MujocoTask:
 
     def _physics(self, which: str, *args) -> Physics:
         """One engine call from jitted code (``which``: ``"reset"`` or ``"step"``), batched as ``broadcast_all``."""
+        shapes = self._physics_shapes()
+        fn = self._host_reset if which == "reset" else self._host_step
+        on_host = lambda *xs: jax.pure_callback(fn, shapes, *xs, vmap_method="broadcast_all")
         if self.host_calls == "ffi":
-            raw, hi, lo = self._ffi[which](self._physics_shapes(), *args)
+            raw, hi, lo = self._ffi[which](shapes, *args)
+        elif self.host_calls == "compiled":
+            # The kernels read their arguments as these dtypes; off the CPU the data goes through the host.
+            args = [jnp.asarray(x, d) for x, d in zip(args, self._argument_dtypes[which])]
+            raw, hi, lo = jax.lax.platform_dependent(*args, cpu=lambda *xs: self._kernel(which, shapes, *xs),
+                                                     default=on_host)
         else:
-            fn = self._host_reset if which == "reset" else self._host_step
-            raw, hi, lo = jax.pure_callback(fn, self._physics_shapes(), *args, vmap_method="broadcast_all")
+            raw, hi, lo = on_host(*args)
         return Physics(raw=raw, hi=self._fields(hi), lo=self._fields(lo))
 
     def _fields(self, packed: jax.Array) -> dict:
