@@ -179,11 +179,7 @@ class HostFunction:
         with HostFunction._lock:
             self.target = f"ecjax_host_{next(HostFunction._ids)}_{''.join(c if c.isalnum() else '_' for c in name)}"
         self._handler = _Handler(self._handle)  # kept alive as long as XLA may call it: the instance's life
-        new_capsule = ctypes.pythonapi.PyCapsule_New
-        new_capsule.restype = ctypes.py_object
-        new_capsule.argtypes = (ctypes.c_void_p, ctypes.c_char_p, ctypes.c_void_p)
-        capsule = new_capsule(ctypes.cast(self._handler, ctypes.c_void_p).value, b"xla._CUSTOM_CALL_TARGET", None)
-        jax.ffi.register_ffi_target(self.target, capsule, platform="cpu")
+        register_cpu_handler(self.target, ctypes.cast(self._handler, ctypes.c_void_p).value)
         _KEEP.append(self)
 
     def __repr__(self) -> str:
@@ -239,6 +235,15 @@ class HostFunction:
             return None
         except BaseException as e:  # nothing may escape into XLA's thread: report it as the call's error
             return _error(frame, _ERROR_INTERNAL, f"{self.name} raised {type(e).__name__}: {e}")
+
+
+def register_cpu_handler(target: str, address: int) -> None:
+    """Registers the XLA FFI handler at ``address`` (a C function ``XLA_FFI_Error* (XLA_FFI_CallFrame*)``, which must
+    outlive every program calling it) as the CPU target ``target`` of ``jax.ffi.ffi_call``."""
+    new_capsule = ctypes.pythonapi.PyCapsule_New
+    new_capsule.restype = ctypes.py_object
+    new_capsule.argtypes = (ctypes.c_void_p, ctypes.c_char_p, ctypes.c_void_p)
+    jax.ffi.register_ffi_target(target, new_capsule(address, b"xla._CUSTOM_CALL_TARGET", None), platform="cpu")
 
 
 _KEEP: list[HostFunction] = []  # registered handlers live as long as the process: XLA holds their addresses

@@ -3,11 +3,12 @@
 ``make(name)`` gives a task with the learners' explicit-state API (:mod:`ecjax.envs.control`):
 ``reset(key) -> State`` and ``step(state, action) -> State``, actions in ``[-1, 1]^action_size``
 (mapped affinely onto the actuators' ``ctrlrange``).  The physics runs in native MuJoCo through
-a host call (:class:`ecjax.host_call.HostFunction`: ``jax.pure_callback``'s semantics without its copies onto
-device 0): one call per step for the whole batch (``vmap_method="broadcast_all"``, so under any nesting of
-``vmap`` (envs, agents) it receives every state at once and steps them in one ``mj_step`` loop on one
-``MjData`` per thread).  ``MujocoTask(name, host_calls="pure_callback")`` uses ``jax.pure_callback`` instead
-(the benchmarks compare the two).
+one host call per step for the whole batch (``vmap_method="broadcast_all"``, so under any nesting of ``vmap`` (envs,
+agents) it receives every state at once and steps them in one ``mj_step`` loop on one ``MjData`` of a pool): by
+default an XLA FFI handler compiled by Numba (:mod:`ecjax.envs.mujoco_kernels`: no Python and no GIL on the call, so
+several host devices step at once); ``MujocoTask(name, host_calls="ffi")`` runs the same loop in Python
+(:class:`Engine`, through :class:`ecjax.host_call.HostFunction`) and ``host_calls="pure_callback"`` through
+``jax.pure_callback`` (:data:`HOST_CALLS`; the same bits every way, tested; the benchmarks compare them).
 
 The physics state crosses as arrays, so a task is a pure function of ``(state, action)``:
 

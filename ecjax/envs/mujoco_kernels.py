@@ -9,13 +9,14 @@ Numba compiles them (``numba.cfunc``, cached on disk) from the loop below, which
 library the ``mujoco`` package loaded, through function pointers.  Per env the calls are those of ``Engine``
 (``mj_setState``, ``ctrl``, ``frame_skip`` × ``mj_step``, ``mj_rnePostConstraint`` where a field needs it,
 ``mj_getState``; a reset: ``mj_resetData``, ``qpos``, ``qvel``, ``mj_forward``), so the numbers are the same bits
-(tests/test_mujoco_native.py checks it against ``Engine`` and gymnasium).
+(tests/test_mujoco_kernels.py checks them against ``Engine`` through both Python bridges; tests/test_mujoco_native.py
+against gymnasium).
 
-A :class:`Kernel` holds, for one model, a context (an int64 array whose address the call carries as an FFI attribute:
-the model, the task's sizes, MuJoCo's function addresses, a pool of ``MjData`` with the addresses of the fields read)
-and the two registered targets.  A call takes a free ``MjData`` of the pool with an atomic compare-and-swap (XLA
-may run calls of several devices at once) and gives it back when done; the pool has one per core and two more,
-and a call that finds none free waits for one.
+The two handlers are registered once a process (:data:`TARGETS`).  A :class:`Kernel` holds, for one model, a context:
+an int64 array whose address the call carries as its FFI attribute ``engine``: the model, the task's sizes, MuJoCo's
+function addresses, a pool of ``MjData`` with the addresses of the fields read.  A call takes a free ``MjData`` of the
+pool with an atomic compare-and-swap (XLA may run calls of several devices at once) and gives it back when done; the
+pool has one per core and two more, and a call that finds none free waits for one.
 
 Inputs and outputs, one env (under ``vmap`` with ``vmap_method="broadcast_all"`` the batch axes lead each of them):
 reset ``(qpos [nq] f32, qvel [nv] f32) -> (raw [2·nstate] u32, hi [W] f32, lo [W] f32)``; step
@@ -37,7 +38,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from ecjax.host_call import FFI_MAJOR, FFI_MINOR, ffi_layout
+from ecjax.host_call import FFI_MAJOR, FFI_MINOR, ffi_layout, register_cpu_handler
 
 # -------------------------------------------------------------------------------------------- context
 # The context, int64 words: the header, then per MjData of the pool _PER_SLOT + nfields addresses (the MjData, its
@@ -279,8 +280,17 @@ def _step_handler(frame):
 
 
 # ---------------------------------------------------------------------------------------------- kernel
-_targets = iter(range(1 << 62))
+# One pair of targets a process serves every kernel: each call's context comes as its attribute.
+TARGETS = {"reset": "ecjax_mujoco_reset", "step": "ecjax_mujoco_step"}
+_registered: list[bool] = []
 _KEEP: list["Kernel"] = []  # XLA's executables hold a kernel's context address: kernels live as long as the process
+
+
+def _register() -> None:
+    if not _registered:
+        register_cpu_handler(TARGETS["reset"], _reset_handler.address)
+        register_cpu_handler(TARGETS["step"], _step_handler.address)
+        _registered.append(True)
 
 
 class Kernel:
@@ -318,16 +328,9 @@ class Kernel:
         sizes = [engine.shapes[f][0] for f in engine.fields]
         self.context = np.concatenate([head, np.asarray(slots_words, np.int64).reshape(-1),
                                        np.asarray(sizes, np.int64)])
-        self.targets = {}
-        new_capsule = ctypes.pythonapi.PyCapsule_New
-        new_capsule.restype = ctypes.py_object
-        new_capsule.argtypes = (ctypes.c_void_p, ctypes.c_char_p, ctypes.c_void_p)
-        for which, address in (("reset", _reset_handler.address), ("step", _step_handler.address)):
-            self.targets[which] = f"ecjax_mujoco_{which}_{next(_targets)}"
-            jax.ffi.register_ffi_target(self.targets[which], new_capsule(address, b"xla._CUSTOM_CALL_TARGET", None),
-                                        platform="cpu")
+        _register()
         _KEEP.append(self)
 
     def __call__(self, which: str, result_shape_dtypes, *args):
-        call = jax.ffi.ffi_call(self.targets[which], result_shape_dtypes, vmap_method="broadcast_all")
+        call = jax.ffi.ffi_call(TARGETS[which], result_shape_dtypes, vmap_method="broadcast_all")
         return call(*args, engine=np.uint64(self.context.ctypes.data))
