@@ -59,9 +59,9 @@ _LAYOUT = {
     "api.error_create": 48, "scalar.value": 8, "error_create_args.size": 32, "error_create_args.message": 16,
     "error_create_args.errc": 24,
 }
-_FRAME_EXT, _FRAME_API, _FRAME_STAGE, _ARGS_ITEMS, _RETS_ITEMS, _ATTRS = 8, 16, 32, 72, 112, 160
-_BUFFER_DATA, _BUFFER_RANK, _BUFFER_DIMS = 24, 32, 40
-_EXT_TYPE, _EXT_METADATA, _META_VERSION, _API_MAJOR, _API_ERROR_CREATE, _SCALAR_VALUE = 8, 24, 24, 32, 48, 8
+(_FRAME_EXT, _FRAME_API, _FRAME_STAGE, _ARGS_ITEMS, _RETS_ITEMS, _ATTRS, _BUFFER_DATA, _BUFFER_RANK, _BUFFER_DIMS,
+ _EXT_TYPE, _EXT_METADATA, _META_MAJOR, _META_MINOR, _META_TRAITS, _API_MAJOR, _API_ERROR_CREATE, _SCALAR_VALUE,
+ _ERROR_ARGS_SIZE, _ERROR_ARGS_MESSAGE, _ERROR_ARGS_ERRC) = _LAYOUT.values()
 _METADATA_EXTENSION, _EXECUTE, _ERROR_INTERNAL = 1, 3, 13
 
 
@@ -156,8 +156,10 @@ def _preamble(frame):
     makes, or a stage with nothing to do)."""
     ext = _load(frame + _FRAME_EXT)
     if ext != 0 and numba.carray(_ints(ext + _EXT_TYPE), 1)[0] == _METADATA_EXTENSION:
-        version = numba.carray(_ints(_load(ext + _EXT_METADATA) + _META_VERSION), 3)
-        version[0], version[1], version[2] = FFI_MAJOR, FFI_MINOR, 0  # major, minor, traits
+        meta = _load(ext + _EXT_METADATA)
+        numba.carray(_ints(meta + _META_MAJOR), 1)[0] = FFI_MAJOR
+        numba.carray(_ints(meta + _META_MINOR), 1)[0] = FFI_MINOR
+        numba.carray(_ints(meta + _META_TRAITS), 1)[0] = 0
         return False
     return numba.carray(_ints(frame + _FRAME_STAGE), 1)[0] == _EXECUTE
 
@@ -168,8 +170,9 @@ def _api_error(frame, ctx):
     api = _load(frame + _FRAME_API)
     if numba.carray(_ints(api + _API_MAJOR), 1)[0] == FFI_MAJOR:
         return 0
-    create = np.zeros(4, np.int64)  # XLA_FFI_Error_Create_Args: struct_size, extension_start, message, errc
-    create[0], create[2], create[3] = 32, ctx[_MESSAGE], _ERROR_INTERNAL  # (the layout _LAYOUT checks)
+    create = np.zeros(_ERROR_ARGS_SIZE // 8, np.int64)  # XLA_FFI_Error_Create_Args, extension_start null
+    create[0] = _ERROR_ARGS_SIZE
+    create[_ERROR_ARGS_MESSAGE // 8], create[_ERROR_ARGS_ERRC // 8] = ctx[_MESSAGE], _ERROR_INTERNAL
     return _call_error(_load(api + _API_ERROR_CREATE), create.ctypes.data)
 
 
