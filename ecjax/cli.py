@@ -458,7 +458,8 @@ def cmd_rerun(args) -> int:
     n_seeds = spec["seeds"]
     point, seed = args.row // n_seeds, int(table["seed"].iloc[args.row])
     idx = g.indices()
-    one = grid(*[axis(a.name, a.values[idx[a.name][point]][None], labels=None if a.labels is None
+    # the row's value as a slice, so that an axis of names (numpy str_ values) keeps its axis too
+    one = grid(*[axis(a.name, a.values[idx[a.name][point]:idx[a.name][point] + 1], labels=None if a.labels is None
                       else [a.labels[idx[a.name][point]]]) for a in g.axes])
     # The agent alone, in a call of its group's original width (padded with copies of itself): the same
     # program, so the same numbers, for deep learners too.  Groups are the static-value combinations in
