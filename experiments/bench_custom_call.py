@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from _timing import timed
+from ecjax.host_call import FFI_MAJOR, FFI_MINOR, ffi_layout
 from ecjax.sweeps.store import provenance, save_json
 
 # (label, M, K, N): the rows of a batch times a layer's fan-in and fan-out.
@@ -43,12 +44,16 @@ SHAPES = (
     ("α-DDQN input 400 → 64 (MinAtar 10×10×4), batch 32", 32, 400, 64),
     ("α-DDQN output 64 → 3, batch 32", 32, 64, 3),
 )
-# Offsets in XLA's FFI structs (xla/ffi/api/c_api.h, XLA_FFI_API 0.3, 64-bit): XLA_FFI_CallFrame's extension_start,
-# args.args and rets.rets (in int64 words); XLA_FFI_Buffer's data and dims (bytes); the metadata extension's parts.
-_FRAME_EXT, _FRAME_ARGS, _FRAME_RETS = 1, 9, 14
-_BUF_DATA, _BUF_DIMS = 24, 40
-_EXT_TYPE, _EXT_METADATA, _META_VERSION, _META_TRAITS = 8, 24, 24, 32
-FFI_VERSION = (0, 3)
+# Offsets in XLA's FFI structs, from ecjax.host_call's ctypes mirrors of xla/ffi/api/c_api.h: XLA_FFI_CallFrame's
+# extension_start, args.args and rets.rets (in int64 words); XLA_FFI_Buffer's data and dims (bytes); the metadata
+# extension's parts (bytes).
+_L = ffi_layout()
+_FRAME_EXT, _FRAME_ARGS, _FRAME_RETS = (_L[k] // 8 for k in ("frame.extension_start", "frame.args.items",
+                                                              "frame.rets.items"))
+_BUF_DATA, _BUF_DIMS = _L["buffer.data"], _L["buffer.dims"]
+_EXT_TYPE, _EXT_METADATA = _L["extension.type"], _L["metadata_extension.metadata"]
+_META_VERSION, _META_TRAITS = _L["metadata.api_version.major_version"], _L["metadata.traits"]
+FFI_VERSION = (FFI_MAJOR, FFI_MINOR)
 
 
 def kernels() -> dict:
