@@ -2,12 +2,18 @@
 
 Each case is a fresh process (no compilation cache) that builds the paper-setting σ-DDPG config (ecjax's
 defaults; a short run: ``--steps`` env steps, one evaluation) and runs one ``sweep`` call of N agents on one
-device; the sweep's ``compile_s`` (tracing, lowering and XLA's compile of the one program) is recorded with
-the time the run took.  Issue 18's target: under 20 s at 100 agents, flat in the agent count.
+device.  Recorded: ``before_run_s``, the sweep call's wall time before its run (making the task, the checks,
+the memory estimate's trace, then tracing, lowering and XLA's compile of the one program: what a user waits
+for), the sweep's ``compile_s`` (the last three alone) and the time the run took.  Issue 18's target: under
+20 s at 100 agents, flat in the agent count.
+
+With ``--baseline TREE`` (another checkout, e.g. ``git worktree add /tmp/before <commit>``) every case
+also runs from that tree's ecjax, alternating with this one's, so that the two are timed side by side.
 
 Writes ``results/benchmarks/compile.json``.
 
-    python experiments/bench_compile.py          # ~6 minutes on 2 cores
+    python experiments/bench_compile.py                                 # ~6 minutes on 2 cores
+    python experiments/bench_compile.py --baseline /tmp/before          # ~12 minutes
 """
 
 from __future__ import annotations
@@ -26,26 +32,38 @@ CASES = {"inverted_pendulum/generalized": ("inverted_pendulum", "generalized"),
          "quadratic_bandit": ("quadratic_bandit", None)}
 
 CHILD = """
-import json, jax
+import json, jax, ecjax
 from ecjax.deep import ddpg
 from ecjax.sweeps import sweep
 kw = {{}} if {backend!r} == "None" else {{"backend": {backend!r}}}
 cfg = ddpg.ddpg_config({env!r}, num_steps={steps}, eval_every={steps}, learning_starts={starts}, eval_envs=1,
                        eval_steps=10, **kw)
 r = sweep(ddpg.train, cfg, None, seeds={agents}, devices=None)
-print("RESULT " + json.dumps({{"compile_s": r.timing["compile_s"], "run_s": r.timing["run_s"], "agents": len(r)}}))
+t = r.timing
+print("RESULT " + json.dumps({{"compile_s": t["compile_s"], "run_s": t["run_s"], "before_run_s": t["wall_s"] - t["run_s"],
+                              "agents": len(r), "ecjax": ecjax.__file__}}))
 """
 
 
-def run_case(env: str, backend: str | None, agents: int, steps: int) -> dict:
+def run_case(env: str, backend: str | None, agents: int, steps: int, tree: Path = ROOT) -> dict:
+    """One fresh process running the case with ``tree``'s ecjax; its sweep's timings."""
     code = CHILD.format(env=env, backend=str(backend), agents=agents, steps=steps, starts=steps // 2)
     environ = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")}
-    environ["PYTHONPATH"] = str(ROOT) + os.pathsep + environ.get("PYTHONPATH", "")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environ)
+    environ["PYTHONPATH"] = str(tree) + os.pathsep + environ.get("PYTHONPATH", "")
+    # run in the tree: `python -c` puts its working directory first on the path, ahead of PYTHONPATH
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environ, cwd=tree)
     line = next((x for x in done.stdout.splitlines() if x.startswith("RESULT ")), None)
     if done.returncode or line is None:
         raise SystemExit(f"bench_compile: {env} ({backend}) at {agents} agents failed:\n{done.stderr[-2000:]}")
-    return json.loads(line[len("RESULT "):])
+    out = json.loads(line[len("RESULT "):])
+    if Path(out.pop("ecjax")).resolve().parents[1] != tree.resolve():
+        raise SystemExit(f"bench_compile: the case imported another checkout's ecjax than {tree}")
+    return out
+
+
+def git_commit(tree: Path) -> str | None:
+    done = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=tree)
+    return done.stdout.strip() or None
 
 
 def main(argv=None) -> None:
@@ -53,8 +71,11 @@ def main(argv=None) -> None:
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     p.add_argument("--agents", type=int, nargs="+", default=[2, 20, 100])
     p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--baseline", default=None, help="another checkout whose ecjax runs every case too, alternately")
     p.add_argument("--out", default="results")
     a = p.parse_args(argv)
+    if a.baseline is not None and not (Path(a.baseline) / "ecjax" / "__init__.py").is_file():
+        p.error(f"argument --baseline: {a.baseline} has no ecjax/ package")
     if min(a.agents) < 1:
         p.error(f"argument --agents must be >= 1; got {a.agents}")
     if a.steps < 2:
@@ -62,15 +83,25 @@ def main(argv=None) -> None:
 
     from ecjax.sweeps.store import provenance, save_json
 
-    rows = {}
+    rows, baseline = {}, {}
     for case in a.cases:
         env, backend = CASES[case]
-        rows[case] = {str(n): run_case(env, backend, n, a.steps) for n in a.agents}
-        print(case, {n: round(r["compile_s"], 1) for n, r in rows[case].items()}, "s to compile", flush=True)
+        rows[case], baseline[case] = {}, {}
+        for n in a.agents:
+            if a.baseline is not None:
+                baseline[case][str(n)] = run_case(env, backend, n, a.steps, Path(a.baseline))
+            rows[case][str(n)] = run_case(env, backend, n, a.steps)
+        print(case, {n: round(r["before_run_s"], 1) for n, r in rows[case].items()}, "s before the run", flush=True)
+        if a.baseline is not None:
+            print("  baseline", {n: round(r["before_run_s"], 1) for n, r in baseline[case].items()}, flush=True)
     biggest = str(max(a.agents))
+    extra = {} if a.baseline is None else {
+        "baseline": {"tree": a.baseline, "commit": git_commit(Path(a.baseline)), "cases": baseline,
+                     "before_run_s_ratio": {c: {n: baseline[c][n]["before_run_s"] / r["before_run_s"]
+                                                for n, r in rs.items()} for c, rs in rows.items()}}}
     record = {"benchmark": "σ-DDPG sweep compile time (fresh process, no cache, one device) per agent count",
-              "cases": rows, "steps": a.steps, "target_compile_s_at_100_agents": 20.0,
-              "met": {c: r[biggest]["compile_s"] < 20.0 for c, r in rows.items()},
+              "cases": rows, **extra, "steps": a.steps, "target_before_run_s_at_100_agents": 20.0,
+              "met": {c: r[biggest]["before_run_s"] < 20.0 for c, r in rows.items()},
               "load_average": os.getloadavg(), **provenance()}
     save_json(record, Path(a.out) / "benchmarks" / "compile.json")
     print(json.dumps(record["met"]))

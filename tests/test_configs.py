@@ -257,6 +257,56 @@ def test_a_brax_task_first_made_inside_a_trace_holds_concrete_arrays():
     assert leaves and not any(isinstance(x, jax.core.Tracer) for x in leaves)
 
 
+def _counting_pendulum(monkeypatch):
+    """InvertedPendulum's class with its Python ``reset`` and ``step`` counting their calls (traces, under jit)."""
+    from brax.envs.inverted_pendulum import InvertedPendulum
+
+    calls = {"reset": 0, "step": 0}
+    for name in calls:
+        def counted(self, *args, _f=getattr(InvertedPendulum, name), _name=name):
+            calls[_name] += 1
+            return _f(self, *args)
+        monkeypatch.setattr(InvertedPendulum, name, counted)
+    return calls
+
+
+def test_a_ddpg_program_traces_a_brax_task_s_physics_once(monkeypatch):
+    # The learner steps and resets envs at several places of one program (acting, test episodes, the reset
+    # pool, the reset states' dtypes): each traced Brax's Python physics again, 5 of 16 s of tracing.
+    from ecjax.envs import control
+
+    calls = _counting_pendulum(monkeypatch)
+    with jax.ensure_compile_time_eval():  # as a config's task is made inside a trace: no physics traced yet
+        task = control.make("inverted_pendulum", backend="spring")
+    assert calls == {"reset": 0, "step": 0}
+    assert task.observation_size == 4 and calls == {"reset": 1, "step": 0}  # read from one abstract trace
+    cfg = ddpg.ddpg_config(task, num_steps=64, eval_every=32, learning_starts=32, eval_envs=2, eval_steps=5,
+                           test_sigmas=(0.1, 0.3), num_envs=2, reset_every=4, batch_size=16)
+    checked = dict(calls)  # the config's checks trace both abstractly, with the default PRNG's key
+    jax.jit(jax.vmap(ddpg.train, in_axes=(None, 0))).trace(cfg, jax.random.split(jax.random.key(0), 3))
+    assert checked == {"reset": 1, "step": 1} and calls == {"reset": 2, "step": 2}
+
+
+def test_a_brax_task_s_jitted_physics_is_brax_s_own_bit_for_bit():
+    # Inside a learner's program (jitted, as always) the nested jit is inlined: the same numbers.
+    from ecjax.envs import control
+
+    task = control.make("inverted_pendulum", backend="spring")
+    keys = jax.random.split(jax.random.key(3), 4)
+    actions = jax.random.uniform(jax.random.key(4), (6, 4, task.action_size), jnp.float32, -1.0, 1.0)
+
+    def run(reset, step):
+        def f(keys, actions):
+            st = jax.vmap(reset)(keys)
+            return st, jax.lax.scan(lambda st, a: (jax.vmap(step)(st, a),) * 2, st, actions)[1]
+        return [np.asarray(x) for x in jax.tree.leaves(jax.jit(f)(keys, actions))]
+
+    got, want = run(task.reset, task.step), run(task.env.reset, task.env.step)
+    assert len(got) == len(want) > 10
+    for g, w in zip(got, want, strict=True):
+        assert g.dtype == w.dtype and np.array_equal(g, w)
+
+
 def test_a_brax_task_handle_is_the_task_it_names():
     a = ddpg.NamedTask("inverted_pendulum")
     b = ddpg.NamedTask("inverted_pendulum", backend="generalized")  # the default backend, named

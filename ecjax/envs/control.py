@@ -146,25 +146,38 @@ def make(name: str, backend: str | None = None, **kwargs):
 
 
 def _abstract_sizes(env):
-    """The Brax env, its ``observation_size`` read from an abstract trace of ``reset``.
+    """The Brax env with its ``reset`` and ``step`` each under one ``jax.jit``, and its
+    ``observation_size`` read from an abstract trace of ``reset``, taken at the first question.
 
-    Brax's own property runs ``reset`` eagerly, op by op, compiling a few hundred small programs (most
-    of the 20-30 s a σ-DDPG config took to build on this CPU); ``jax.eval_shape`` runs nothing.
-    ``reset`` and ``step`` are the env's own, so every number is unchanged.
+    A learner calls ``step`` and ``reset`` at several places of one program (acting, evaluation, the
+    reset pool, the shape checks): jitted, Brax's Python physics is traced once per signature instead of
+    at each place (InvertedPendulum on ``generalized``: 5 of a σ-DDPG program's 16 s of tracing).  XLA
+    inlines the calls, so the numbers are those of the env's own functions.  Brax's own
+    ``observation_size`` runs ``reset`` eagerly, op by op, compiling a few hundred small programs;
+    ``jax.eval_shape`` runs nothing, and taken lazily it runs outside the ``ensure_compile_time_eval``
+    under which a config's task is made (there, it too ran op by op: 3.5 s).
     """
     from brax.envs.base import Wrapper
 
     class AbstractSizes(Wrapper):
         def __init__(self, env):
             super().__init__(env)
-            self._reset_shape = jax.eval_shape(env.reset, jax.random.key(0))
+            self._reset, self._step, self._reset_shape = jax.jit(env.reset), jax.jit(env.step), None
+
+        def reset(self, rng):
+            return self._reset(rng)
+
+        def step(self, state, action):
+            return self._step(state, action)
 
         def abstract_reset(self):
             """``jax.eval_shape(reset)``, traced once (the config checks read it too)."""
+            if self._reset_shape is None:
+                self._reset_shape = jax.eval_shape(self._reset, jax.random.key(0))
             return self._reset_shape
 
         @property
         def observation_size(self) -> int:
-            return int(self._reset_shape.obs.shape[-1])
+            return int(self.abstract_reset().obs.shape[-1])
 
     return AbstractSizes(env)
