@@ -142,10 +142,10 @@ def make(name: str, backend: str | None = None, **kwargs):
         return mujoco.make(name)
     from brax import envs  # imported here: the rest of ecjax does not need Brax
 
-    return _abstract_sizes(envs.get_environment(name, backend=backend, **kwargs))
+    return _brax_task(envs.get_environment(name, backend=backend, **kwargs))
 
 
-def _abstract_sizes(env):
+def _brax_task(env):
     """The Brax env with its ``reset`` and ``step`` each under one ``jax.jit``, and its
     ``observation_size`` read from an abstract trace of ``reset``, taken at the first question.
 
@@ -159,7 +159,7 @@ def _abstract_sizes(env):
     """
     from brax.envs.base import Wrapper
 
-    class AbstractSizes(Wrapper):
+    class BraxTask(Wrapper):
         def __init__(self, env):
             super().__init__(env)
             self._reset, self._step, self._reset_shape = jax.jit(env.reset), jax.jit(env.step), None
@@ -180,4 +180,4 @@ def _abstract_sizes(env):
         def observation_size(self) -> int:
             return int(self.abstract_reset().obs.shape[-1])
 
-    return AbstractSizes(env)
+    return BraxTask(env)
