@@ -31,9 +31,9 @@ NAMES = BRAX + TOY
 DEFAULT_BACKEND = "spring"
 # Per-env defaults where spring's physics fails the task: on spring, DDPG's InvertedPendulum never
 # balanced (test return about 100 of 1,000 after 60,000 steps, every σ and criterion), on generalized it
-# reaches 1,000 within 20,000 steps (results/mujoco_ddpg/).  generalized runs it at about 40% of spring's speed.
-# And where native MuJoCo is the fastest physics and σ-DDPG learns on it: HalfCheetah, 30,000 env-steps/s at
-# 100 agents against spring's 7,500 (results/benchmarks/physics.quiet.*), σ-DDPG end to end twice spring's speed,
+# reaches 1,000 within 20,000 steps (results/mujoco_ddpg/).  generalized runs it at 25-40% of spring's speed.
+# And where native MuJoCo is the fastest physics and σ-DDPG learns on it: HalfCheetah, 36,810 env-steps/s at
+# 100 agents against spring's 14,113 (results/benchmarks/physics.*), σ-DDPG end to end 2.9× spring's speed,
 # three agents' test return -222 -> 764 over 20,000 steps (physics.learn.*).  Walker2d: on spring DDPG did
 # not learn in 60,000 steps (test return 268 ± 120 against the untrained actor's 310 ± 264, 3 seeds), on native
 # MuJoCo it did (367 ± 199 against 26 ± 59; results/mujoco_check/).  Hopper: on spring 269 ± 21 at 60,000
