@@ -40,8 +40,8 @@ cfg = ddpg.ddpg_config({env!r}, num_steps={steps}, eval_every={steps}, learning_
                        eval_steps=10, **kw)
 r = sweep(ddpg.train, cfg, None, seeds={agents}, devices=None)
 t = r.timing
-print("RESULT " + json.dumps({{"compile_s": t["compile_s"], "run_s": t["run_s"], "before_run_s": t["wall_s"] - t["run_s"],
-                              "agents": len(r), "ecjax": ecjax.__file__}}))
+print("RESULT " + json.dumps({{"compile_s": t["compile_s"], "run_s": t["run_s"],
+                              "before_run_s": t["wall_s"] - t["run_s"], "agents": len(r), "ecjax": ecjax.__file__}}))
 """
 
 

@@ -287,6 +287,21 @@ def test_a_ddpg_program_traces_a_brax_task_s_physics_once(monkeypatch):
     assert checked == {"reset": 1, "step": 1} and calls == {"reset": 2, "step": 2}
 
 
+def test_a_brax_task_s_jitted_physics_is_brax_s_own_computation():
+    # The jitted reset and step hold Brax's own jaxprs, which XLA inlines into the learner's program.
+    from ecjax.envs import control
+
+    task = control.make("inverted_pendulum", backend="spring")
+    state, action = task.abstract_reset(), jax.ShapeDtypeStruct((task.action_size,), jnp.float32)
+    key = jax.ShapeDtypeStruct((), jax.random.key(0).dtype)
+    for ours, brax, args in ((task.reset, task.env.reset, (key,)), (task.step, task.env.step, (state, action))):
+        outer = jax.make_jaxpr(ours)(*args)
+        (call,) = outer.eqns  # one jit call, nothing around it
+        assert call.primitive.name == "jit"
+        assert str(call.params["jaxpr"]) == str(jax.make_jaxpr(brax)(*args))
+
+
+@pytest.mark.slow
 def test_a_brax_task_s_jitted_physics_is_brax_s_own_bit_for_bit():
     # Inside a learner's program (jitted, as always) the nested jit is inlined: the same numbers.
     from ecjax.envs import control
