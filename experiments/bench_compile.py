@@ -61,11 +61,6 @@ def run_case(env: str, backend: str | None, agents: int, steps: int, tree: Path 
     return out
 
 
-def git_commit(tree: Path) -> str | None:
-    done = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=tree)
-    return done.stdout.strip() or None
-
-
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
@@ -81,7 +76,7 @@ def main(argv=None) -> None:
     if a.steps < 2:
         p.error(f"argument --steps must be >= 2; got {a.steps}")
 
-    from ecjax.sweeps.store import provenance, save_json
+    from ecjax.sweeps.store import git_commit, provenance, save_json
 
     rows, baseline = {}, {}
     for case in a.cases:
@@ -96,7 +91,7 @@ def main(argv=None) -> None:
             print("  baseline", {n: round(r["before_run_s"], 1) for n, r in baseline[case].items()}, flush=True)
     biggest = str(max(a.agents))
     extra = {} if a.baseline is None else {
-        "baseline": {"tree": a.baseline, "commit": git_commit(Path(a.baseline)), "cases": baseline,
+        "baseline": {"tree": a.baseline, "commit": git_commit(a.baseline)["commit"], "cases": baseline,
                      "before_run_s_ratio": {c: {n: baseline[c][n]["before_run_s"] / r["before_run_s"]
                                                 for n, r in rs.items()} for c, rs in rows.items()}}}
     record = {"benchmark": "σ-DDPG sweep compile time (fresh process, no cache, one device) per agent count",

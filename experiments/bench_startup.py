@@ -78,14 +78,6 @@ def summarise(runs: list[dict]) -> dict:
             "brax_loaded_by_build": runs[0]["brax_loaded_by_build"], "runs": runs}
 
 
-def git_commit(tree: Path) -> str | None:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=tree,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tree", default=str(ROOT), help="the checkout whose ecjax/ is timed (default: this one)")
@@ -103,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     bad = [c for c in args.cases or [] if c not in CASES]
     if bad:
         p.error(f"argument --cases: unknown {bad}; choose from {list(CASES)}")
+    from ecjax.sweeps.store import git_commit  # the parent only: each case runs in a fresh process
+
     out = Path(args.out)
     results = {}
     for name in args.cases or CASES:
@@ -114,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     stored = json.loads(out.read_text()) if out.is_file() else {}
     before = stored.setdefault("labels", {}).get(args.label, {})
     stored["labels"][args.label] = {  # cases of an earlier run under this label are kept (a --cases rerun)
-        "commit": args.commit or git_commit(tree), "tree": str(tree), "repeats": args.repeats,
+        "commit": args.commit or git_commit(tree)["commit"], "tree": str(tree), "repeats": args.repeats,
         "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
         "load_average": os.getloadavg(),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},

@@ -64,7 +64,6 @@ def test_rerun_reproduces_rows_alone_and_reports_a_tampered_one(swept, capsys):
     assert "does NOT match" in out and "episodes" in out and "package versions differ" in out
 
 
-
 def test_rerun_takes_a_row_of_an_axis_of_names(tmp_path, capsys):
     """A grid axis of strings (``criterion=standard,expected``, the README's own example): the rerun picks the row's
     name and reproduces it (it once indexed the name itself and raised a TypeError)."""
@@ -77,6 +76,7 @@ def test_rerun_takes_a_row_of_an_axis_of_names(tmp_path, capsys):
     for row in (0, len(table) - 1):
         assert cli.main(["rerun", str(tmp_path / "n"), "--row", str(row)]) == 0
     assert "identical" in capsys.readouterr().out
+
 
 def test_show_reads_curves_at_a_point_and_refuses_tables(swept, capsys):
     assert cli.main(["show", str(swept / "s"), "--metrics", "v_greedy", "episodes", "--at", "1000"]) == 0

@@ -59,9 +59,17 @@ _LAYOUT = {
     "api.error_create": 48, "scalar.value": 8, "error_create_args.size": 32, "error_create_args.message": 16,
     "error_create_args.errc": 24,
 }
-(_FRAME_EXT, _FRAME_API, _FRAME_STAGE, _ARGS_ITEMS, _RETS_ITEMS, _ATTRS, _BUFFER_DATA, _BUFFER_RANK, _BUFFER_DIMS,
- _EXT_TYPE, _EXT_METADATA, _META_MAJOR, _META_MINOR, _META_TRAITS, _API_MAJOR, _API_ERROR_CREATE, _SCALAR_VALUE,
- _ERROR_ARGS_SIZE, _ERROR_ARGS_MESSAGE, _ERROR_ARGS_ERRC) = _LAYOUT.values()
+# by name, so that the constants cannot follow the dict's order
+_FRAME_EXT, _FRAME_API, _FRAME_STAGE = (_LAYOUT[k] for k in ("frame.extension_start", "frame.api", "frame.stage"))
+_ARGS_ITEMS, _RETS_ITEMS, _ATTRS = (_LAYOUT[k] for k in ("frame.args.items", "frame.rets.items", "frame.attrs.attrs"))
+_BUFFER_DATA, _BUFFER_RANK, _BUFFER_DIMS = (_LAYOUT[k] for k in ("buffer.data", "buffer.rank", "buffer.dims"))
+_EXT_TYPE, _EXT_METADATA = _LAYOUT["extension.type"], _LAYOUT["metadata_extension.metadata"]
+_META_MAJOR, _META_MINOR, _META_TRAITS = (_LAYOUT[f"metadata.{k}"] for k in ("api_version.major_version",
+                                                                               "api_version.minor_version", "traits"))
+_API_MAJOR, _API_ERROR_CREATE = _LAYOUT["api.api_version.major_version"], _LAYOUT["api.error_create"]
+_SCALAR_VALUE = _LAYOUT["scalar.value"]
+_ERROR_ARGS_SIZE, _ERROR_ARGS_MESSAGE, _ERROR_ARGS_ERRC = (_LAYOUT[f"error_create_args.{k}"]
+                                                           for k in ("size", "message", "errc"))
 _METADATA_EXTENSION, _EXECUTE, _ERROR_INTERNAL = 1, 3, 13
 
 
