@@ -63,3 +63,13 @@ def pairwise_mean(x: jax.Array) -> jax.Array:
         half = x.shape[0] // 2
         x = x[:half] + x[half:]
     return x[0] / n
+
+
+def computed_once(x: jax.Array) -> jax.Array:
+    """``x``, bit for bit (a ``-0.0`` becomes ``+0.0``), stored once instead of recomputed by its consumers.
+
+    XLA:CPU fuses a chain of cheap elementwise ops (the unrolled Threefry, the normal's inverse error
+    function) into every consumer, so a broadcast that reads each element H times computes it H times; and it
+    drops ``lax.optimization_barrier`` before fusing.  A reduction is not fused into its consumers: ``x`` is
+    summed with a stacked zero, which is exact."""
+    return jnp.sum(jnp.stack([x, jnp.zeros_like(x)]), 0)

@@ -7,7 +7,7 @@ import numpy as np
 import flax.linen as nn
 import pytest
 
-from ecjax import criterion as crit
+from ecjax import criterion as crit, prng
 from ecjax.deep import ddpg, replay
 from ecjax.envs import control
 from ecjax.sweeps import grid, sweep
@@ -132,15 +132,16 @@ class _ConcatCritic(nn.Module):
         return nn.Dense(1, kernel_init=out, bias_init=out, name="out")(join(x) if len(self.hidden) == 1 else x)[..., 0]
 
 
-@pytest.mark.parametrize("hidden", [(64, 64), (16,), (16, 8, 4)])
+@pytest.mark.parametrize("hidden,d", [((64, 64), 3), ((64, 64), 1), ((16,), 3), ((16, 8, 4), 3)])
 @pytest.mark.parametrize("layer_norm", [True, False])
-def test_the_critic_is_dense_and_layer_norm_of_the_concatenated_action(hidden, layer_norm):
+def test_the_critic_is_dense_and_layer_norm_of_the_concatenated_action(hidden, d, layer_norm):
     # The same parameters (tree and initial values), and the same Q and gradients to float32 rounding, for
-    # one action per state [B, d] and for D draws per state [D, B, d] (the closed-form norm statistics).
+    # one action per state [B, d] and for D draws per state [D, B, d] (the closed-form norm statistics; with
+    # two hidden layers the one-pass draws_q, its action gradient and its parameters' by autodiff).
     net, ref = ddpg.Critic(hidden, layer_norm), _ConcatCritic(hidden, layer_norm)
     k = jax.random.split(jax.random.key(0), 4)
-    p = net.init(k[0], jnp.zeros((1, 5)), jnp.zeros((1, 3)))
-    p_ref = ref.init(k[0], jnp.zeros((1, 5)), jnp.zeros((1, 3)))
+    p = net.init(k[0], jnp.zeros((1, 5)), jnp.zeros((1, d)))
+    p_ref = ref.init(k[0], jnp.zeros((1, 5)), jnp.zeros((1, d)))
     assert jax.tree.structure(p) == jax.tree.structure(p_ref)
     for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(p_ref)):
         np.testing.assert_array_equal(a, b)
@@ -148,7 +149,7 @@ def test_the_critic_is_dense_and_layer_norm_of_the_concatenated_action(hidden, l
     p = jax.tree.unflatten(tdef, [x + 0.5 * jax.random.normal(kk, x.shape) for x, kk in
                                   zip(leaves, jax.random.split(k[1], len(leaves)))])
     obs = 3.0 * jax.random.normal(k[2], (64, 5))
-    for shape in ((64, 3), (10, 64, 3)):
+    for shape in ((64, d), (10, 64, d), (2, 5, 64, d)):
         act = jax.random.uniform(k[3], shape, minval=-1.0, maxval=1.0)
         q, q_ref = net.apply(p, obs, act), ref.apply(p, obs, act)
         assert q.shape == shape[:-1]
@@ -170,6 +171,36 @@ def test_noise_draws_repeat_only_the_action_wide_part_of_the_critic(layer_norm):
     flops = lambda D: jax.jit(net.apply).lower(p, jnp.zeros((64, 17)), jnp.zeros((D, 64, 1))).compile(
     ).cost_analysis()["flops"]
     assert flops(10) < 4 * flops(1), (flops(10), flops(1))
+
+
+def test_the_actor_gradient_through_noise_draws_takes_no_backward_pass_over_them():
+    # Expected's D2 draws under layer norm: ∂Q/∂a from the same pass as Q (ddpg.draws_q).  Through autodiff of
+    # the layers 10 draws' action gradient cost 7.8x one action's (flops), in one pass 4.5x.  (Without the norm
+    # both cost 10x.)
+    net = ddpg.Critic((64, 64), True)
+    p = net.init(jax.random.key(0), jnp.zeros((1, 17)), jnp.zeros((1, 1)))
+    grad = jax.jit(jax.grad(lambda a: net.apply(p, jnp.zeros((64, 17)), a).sum()))
+    flops = lambda shape: grad.lower(jnp.zeros(shape)).compile().cost_analysis()["flops"]
+    assert flops((10, 64, 1)) < 6 * flops((64, 1)), (flops((10, 64, 1)), flops((64, 1)))
+
+
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_the_draws_noise_is_generated_once_not_once_per_critic_unit(layer_norm):
+    # XLA:CPU fused the noise's generator (the unrolled Threefry) into the draws' [B, D, 64] activations of a
+    # one-wide action, computing every number 64 times (Expected's update 3x plain DDPG's at 10 agents on
+    # InvertedPendulum, 1.8x without).
+    import re
+    cfg = ddpg.ddpg_config("quadratic_bandit", env_kwargs={"target": (0.3,)}, criterion="expected",
+                           layer_norm=layer_norm)
+    ts, _ = filled_state(cfg, jax.random.key(0))
+    ts = jax.tree.map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, ts)  # the buffer's dtype
+    # the learner's key: prng.fast, whose Threefry is elementwise ops that XLA may fuse anywhere
+    hlo = jax.jit(lambda ts, k: ddpg.update(cfg, ts, prng.fast(k))).lower(ts, jax.random.key(1)).compile().as_text()
+    bodies = {m.group(1): m.group(0) for m in re.finditer(r"^(%[\w.-]+) [^\n]*\{$.*?^\}$", hlo, re.S | re.M)}
+    wide = [m.group(2) for m in re.finditer(r"= f(?:32|64)\[([\d,]+)\][^\n]* fusion\([^\n]*calls=(%[\w.-]+)", hlo)
+            if np.prod([int(x) for x in m.group(1).split(",")]) >= cfg.d2 * cfg.batch_size * cfg.hidden[-1]]
+    assert wide  # the draws' activations are fused kernels
+    assert not [c for c in wide if "shift-left(" in bodies[c]], "a Threefry inside a kernel over the draws' units"
 
 
 def test_with_sigma_zero_the_three_learners_are_the_same_algorithm():

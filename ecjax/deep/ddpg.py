@@ -28,6 +28,7 @@ follow ``N_{t+1} | N_t``, from the stored ``N_t``).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any, Sequence
 
 import flax.linen as nn
@@ -39,6 +40,7 @@ from flax import struct
 
 from ecjax import _checks, prng
 from ecjax import criterion as crit
+from ecjax._numerics import computed_once
 from ecjax.deep import health, replay
 from ecjax.sweeps import agents, fields, metrics, progress
 from ecjax.envs import control
@@ -290,6 +292,19 @@ class _Affine(nn.Module):
         return (self.param("scale", nn.initializers.ones_init(), (features,), jnp.float32),
                 self.param("bias", nn.initializers.zeros_init(), (features,), jnp.float32))
 
+class _DenseParams(nn.Module):
+    """The parameters of ``nn.Dense(features)`` on ``inputs``-wide inputs (``kernel [inputs, features]``, then
+    ``bias [features]``: the same tree and initial values), for :func:`draws_q`."""
+
+    features: int
+    kernel_init: Any = nn.initializers.lecun_normal()
+    bias_init: Any = nn.initializers.zeros_init()
+
+    @nn.compact
+    def __call__(self, inputs: int):
+        return (self.param("kernel", self.kernel_init, (inputs, self.features), jnp.float32),
+                self.param("bias", self.bias_init, (self.features,), jnp.float32))
+
 
 def join_layer_norm(u, k_a, a, scale, bias, eps: float = 1e-6):
     """``LayerNorm(u + a @ k_a)`` over the last axis (``u [..., B, H]``, ``k_a [d, H]``, ``a [..., B, d]``
@@ -307,6 +322,84 @@ def join_layer_norm(u, k_a, a, scale, bias, eps: float = 1e-6):
     r = jax.lax.rsqrt(jnp.maximum(sq - mean * mean, 0.0) + eps)
     return (u + a @ k_a - mean[..., None]) * r[..., None] * scale + bias
 
+def _draws_reference(eps, u, k_a, a, norm, w, b0):
+    """``relu(LN(u + a @ k_a)) @ w + b0`` (no norm when ``norm`` is None) as :class:`Critic` writes it."""
+    x = u + a @ k_a if norm is None else join_layer_norm(u, k_a, a, *norm, eps=eps)
+    return nn.relu(x) @ w + b0
+
+
+def _draws_parts(eps, u, k_a, a, norm, w, b0):
+    """Q of the D draws and its action gradient, each from one pass over the draws' ``[B, D, H]`` activations.
+
+    Only each unit's ReLU mask M enters: with ``t = u_c + a @ k_c`` (u and the kernel rows centred: the norm's
+    mean) and ``z = r t s + β``, ``q = r Σ_h M w s t + Σ_h M w β + b0`` and ``∂q/∂a = r K - P r³ (X + G a)``,
+    where ``K_i = Σ_h M w s k_c,i``, ``P = Σ_h M w s t``, ``r = (var + ε)^-½``, ``var = v_u + 2 a·X + aᵀG a``
+    (``X = u_c k_cᵀ/H``, ``G = k_c k_cᵀ/H``).  So the sums over the H units are products of M with the
+    per-state vector ``w s u_c`` and the d + 1 shared ones: two products, no backward pass over ``[B, D, H]``.
+    Without a norm: r = 1, s = 1, β = 0 and nothing is centred."""
+    H, d = u.shape[-1], k_a.shape[0]
+    a_t = jnp.swapaxes(a, 0, 1)                                             # [B, D, d]: a state's draws together
+    if norm is None:
+        k, ws, cols = k_a, w, (w[None, :] * k_a).T                           # [H, d]
+    else:
+        scale, beta = norm
+        u = u - jnp.mean(u, -1, keepdims=True)
+        k = k_a - jnp.mean(k_a, -1, keepdims=True)
+        ws = w * scale
+        cols = jnp.concatenate([(ws[None, :] * k).T, (w * beta)[:, None]], -1)   # [H, d + 1]
+    t = u[:, None, :] + a_t @ k                                              # [B, D, H]
+    if norm is None:
+        z = t
+    else:
+        X, G = (u @ k.T) / H, (k @ k.T) / H                                   # [B, d], [d, d]
+        aG = a_t @ G
+        var = jnp.mean(u * u, -1)[:, None] + 2.0 * jnp.sum(a_t * X[:, None], -1) + jnp.sum(aG * a_t, -1)
+        r = jax.lax.rsqrt(jnp.maximum(var, 0.0) + eps)                       # [B, D]
+        z = t * r[..., None] * scale + beta
+    m = (z > 0).astype(t.dtype)
+    mc = m @ cols                                                            # [B, D, d (+1)]
+    K = mc[..., :d]
+    P = jnp.einsum("bdh,bh->bd", m, ws * u) + jnp.sum(a_t * K, -1)
+    if norm is None:
+        q, dq = P + b0, K
+    else:
+        q = r * P + mc[..., d] + b0
+        dq = r[..., None] * K - (P * r ** 3 * (var > 0))[..., None] * (X[:, None] + aG)
+    return jnp.swapaxes(q, 0, 1), jnp.swapaxes(dq, 0, 1)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _draws_q(eps, u, k_a, a, norm, w, b0):
+    return _draws_parts(eps, u, k_a, a, norm, w, b0)[0]
+
+
+def _draws_q_fwd(eps, u, k_a, a, norm, w, b0):
+    q, dq = _draws_parts(eps, u, k_a, a, norm, w, b0)
+    return q, (u, k_a, a, norm, w, b0, dq)
+
+
+def _draws_q_bwd(eps, res, ct):
+    u, k_a, a, norm, w, b0, dq = res
+    # The action's cotangent from the one pass; the parameters' (the critic's own gradient through the draws,
+    # which no learner takes) by autodiff of the reference, which XLA drops where they are not used.
+    _, pull = jax.vjp(lambda u, k_a, norm, w, b0: _draws_reference(eps, u, k_a, a, norm, w, b0), u, k_a, norm, w, b0)
+    ct_u, ct_k, ct_norm, ct_w, ct_b0 = pull(ct)
+    return ct_u, ct_k, ct[..., None] * dq, ct_norm, ct_w, ct_b0
+
+
+_draws_q.defvjp(_draws_q_fwd, _draws_q_bwd)
+
+
+def draws_q(u, k_a, a, norm, w, b0, eps: float = 1e-6):
+    """The critic's Q for D action draws per state, ``relu(LN(u + a @ k_a)) @ w + b0``, for the join layer
+    last: ``u [B, H]`` (the join layer's obs part), ``k_a [d, H]``, ``a [..., B, d]`` (leading draw axes),
+    ``norm`` the LayerNorm's ``(scale [H], bias [H])`` or None, the output layer's ``w [H]`` and ``b0 []``.
+    Returns ``q [..., B]``.  Q and its action gradient (the actor's, under Expected) each take one pass over
+    the draws' activations (:func:`_draws_parts`); the same function as the layers, to float32 rounding."""
+    lead = a.shape[:-2]
+    q = _draws_q(eps, u, k_a, a.reshape((-1,) + a.shape[-2:]), norm, w, b0)
+    return q.reshape(lead + q.shape[-1:])
+
 
 class Critic(nn.Module):
     """``(obs [..., O], a [..., d]) -> Q [...]``: obs through the first layer, the action joins at the second."""
@@ -321,6 +414,8 @@ class Critic(nn.Module):
         near_zero = _shift(nn.initializers.uniform(6e-3))
         out_init = dict(kernel_init=near_zero, bias_init=near_zero)
         d = action.shape[-1]
+        if action.ndim > obs.ndim:  # the draws' actions (noise made by a fused RNG) made once, not once per unit
+            action = computed_once(action)
         x = obs
         for i, h in enumerate(self.hidden):
             if i != 1:
@@ -328,6 +423,10 @@ class Critic(nn.Module):
                 x = nn.LayerNorm(name=f"LayerNorm_{i}")(x) if self.layer_norm else x
             else:
                 u, k_a = JoinDense(h, name="Dense_1")(x, d)
+                if action.ndim > u.ndim == 2 and i == len(self.hidden) - 1:  # D draws into the last layer
+                    norm = _Affine(name="LayerNorm_1")(h) if self.layer_norm else None
+                    kernel, bias = _DenseParams(1, name="out", **out_init)(h)
+                    return draws_q(u, k_a, action, norm, kernel[:, 0], bias[0])
                 if not self.layer_norm:
                     x = u + action @ k_a
                 elif action.ndim > u.ndim:  # draws sharing each u: the norm's statistics from u's
