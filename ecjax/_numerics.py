@@ -71,5 +71,7 @@ def computed_once(x: jax.Array) -> jax.Array:
     XLA:CPU fuses a chain of cheap elementwise ops (the unrolled Threefry, the normal's inverse error
     function) into every consumer, so a broadcast that reads each element H times computes it H times; and it
     drops ``lax.optimization_barrier`` before fusing.  A reduction is not fused into its consumers: ``x`` is
-    summed with a stacked zero, which is exact."""
-    return jnp.sum(jnp.stack([x, jnp.zeros_like(x)]), 0)
+    summed with a stacked zero, which is exact, as one flat vector (the producers fused into the sum are
+    vectorised along its minor axis, which ``x``'s own may be too narrow for: see :func:`ecjax.prng.normal`)."""
+    flat = jnp.ravel(x)
+    return jnp.sum(jnp.stack([flat, jnp.zeros_like(flat)]), 0).reshape(x.shape)
