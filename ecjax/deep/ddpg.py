@@ -292,6 +292,7 @@ class _Affine(nn.Module):
         return (self.param("scale", nn.initializers.ones_init(), (features,), jnp.float32),
                 self.param("bias", nn.initializers.zeros_init(), (features,), jnp.float32))
 
+
 class _DenseParams(nn.Module):
     """The parameters of ``nn.Dense(features)`` on ``inputs``-wide inputs (``kernel [inputs, features]``, then
     ``bias [features]``: the same tree and initial values), for :func:`draws_q`."""
@@ -321,6 +322,7 @@ def join_layer_norm(u, k_a, a, scale, bias, eps: float = 1e-6):
     sq = sq_u + 2.0 * jnp.sum(a * cross, -1) + jnp.sum((a @ gram) * a, -1)
     r = jax.lax.rsqrt(jnp.maximum(sq - mean * mean, 0.0) + eps)
     return (u + a @ k_a - mean[..., None]) * r[..., None] * scale + bias
+
 
 def _draws_reference(eps, u, k_a, a, norm, w, b0):
     """``relu(LN(u + a @ k_a)) @ w + b0`` (no norm when ``norm`` is None) as :class:`Critic` writes it."""
