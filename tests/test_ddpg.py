@@ -1,6 +1,8 @@
 """σ-DDPG: targets by hand, what the buffer stores, σ = 0, convergence on tiny tasks, time limits, bad input;
 the update schedule, the L2 convention, the update order and the OU draws' conditionals (the reference's settings)."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -189,7 +191,6 @@ def test_the_draws_noise_is_generated_once_not_once_per_critic_unit(layer_norm):
     # XLA:CPU fused the noise's generator (the unrolled Threefry) into the draws' [B, D, 64] activations of a
     # one-wide action, computing every number 64 times (Expected's update 3x plain DDPG's at 10 agents on
     # InvertedPendulum, 1.8x without).
-    import re
     cfg = ddpg.ddpg_config("quadratic_bandit", env_kwargs={"target": (0.3,)}, criterion="expected",
                            layer_norm=layer_norm)
     ts, _ = filled_state(cfg, jax.random.key(0))
