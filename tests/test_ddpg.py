@@ -189,8 +189,8 @@ def test_the_actor_gradient_through_noise_draws_takes_no_backward_pass_over_them
 @pytest.mark.parametrize("layer_norm", [True, False])
 def test_the_draws_noise_is_generated_once_not_once_per_critic_unit(layer_norm):
     # XLA:CPU fused the noise's generator (the unrolled Threefry) into the draws' [B, D, 64] activations of a
-    # one-wide action, computing every number 64 times (Expected's update 3x plain DDPG's at 10 agents on
-    # InvertedPendulum, 1.8x without).
+    # one-wide action, computing every number 64 times (Expected's update 2.8x plain DDPG's at 10 agents on
+    # InvertedPendulum, 2.25x with the actions made once).
     cfg = ddpg.ddpg_config("quadratic_bandit", env_kwargs={"target": (0.3,)}, criterion="expected",
                            layer_norm=layer_norm)
     ts, _ = filled_state(cfg, jax.random.key(0))
