@@ -5,7 +5,8 @@ summation order depends on the batch size (vector width, tiling, BLAS blocking),
 so the same agent's numbers differ by an ulp alone and inside a sweep.  Learners
 amplify an ulp (a flipped argmax tie changes a whole trajectory), and exact
 evaluations should be exactly reproducible too.  These reductions add in one fixed
-order with elementwise ops, which XLA never reorders (no fast-math).
+order with elementwise ops, which XLA never reorders (no fast-math).  One more helper,
+:func:`computed_once`, keeps XLA from recomputing a value inside each of its consumers.
 """
 
 from __future__ import annotations
