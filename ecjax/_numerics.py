@@ -73,6 +73,8 @@ def computed_once(x: jax.Array) -> jax.Array:
     function) into every consumer, so a broadcast that reads each element H times computes it H times; and it
     drops ``lax.optimization_barrier`` before fusing.  A reduction is not fused into its consumers: ``x`` is
     summed with a stacked zero, which is exact, as one flat vector (the producers fused into the sum are
-    vectorised along its minor axis, which ``x``'s own may be too narrow for: see :func:`ecjax.prng.normal`)."""
+    vectorised along its minor axis, which ``x``'s own may be too narrow for: see :func:`ecjax.prng.normal`).
+    Apply it to the costly value itself: on a cheap function of a value already made once (σ-DDPG's perturbed
+    actions of its noise draws), XLA merged the two sums and fused the costly producer into the second."""
     flat = jnp.ravel(x)
     return jnp.sum(jnp.stack([flat, jnp.zeros_like(flat)]), 0).reshape(x.shape)

@@ -203,6 +203,14 @@ def test_the_draws_noise_is_generated_once_not_once_per_critic_unit(layer_norm):
             if np.prod([int(x) for x in m.group(1).split(",")]) >= cfg.d2 * cfg.batch_size * cfg.hidden[-1]]
     assert wide  # the draws' activations are fused kernels
     assert not [c for c in wide if "shift-left(" in bodies[c]], "a Threefry inside a kernel over the draws' units"
+    # ... and apart from the actions: made once as the perturbed actions, the generator ran in one loop with the
+    # actor's output broadcast over the draws, 6x slower per number than alone (Expected's update alone 2.07x
+    # plain DDPG's at 100 agents on InvertedPendulum, 1.86x with the noise made once).
+    fused = [bodies[name] for name in re.findall(r" fusion\([^\n]*calls=(%[\w.-]+)", hlo)]
+    generators = [c for c in fused if "shift-left(" in c]
+    assert generators
+    fed = [c for c in generators if re.search(r"= f(?:32|64)\[\d[\d,]*\][^\n]* parameter\(", c)]
+    assert not fed, "a float array (an action) read by the noise's generator"
 
 
 def test_with_sigma_zero_the_three_learners_are_the_same_algorithm():

@@ -416,8 +416,6 @@ class Critic(nn.Module):
         near_zero = _shift(nn.initializers.uniform(6e-3))
         out_init = dict(kernel_init=near_zero, bias_init=near_zero)
         d = action.shape[-1]
-        if action.ndim > obs.ndim:  # the draws' actions (noise made by a fused RNG) made once, not once per unit
-            action = computed_once(action)
         x = obs
         for i, h in enumerate(self.hidden):
             if i != 1:
@@ -632,10 +630,21 @@ def _noise_average(cfg: DDPGConfig, q_draws, q_at_mean):
     return jnp.where(cfg.sigma > 0, jnp.mean(q_draws, axis=0), q_at_mean)
 
 
+def draws_noise(cfg: DDPGConfig, key, n_prev) -> jax.Array:
+    """:func:`noise_step` for Expected's noise draws (``n_prev [D, batch, d]``), stored once.
+
+    The critic broadcasts each draw across its units, and XLA:CPU would fuse the generator (the unrolled
+    Threefry, the normal's inverse error function) into those kernels, computing every number once per unit.
+    Made once as the perturbed actions instead, the generator ran in one loop with the actor's output broadcast
+    over the draws, at 31 ns a number against 5 ns alone; the perturbation (an add and a clip) is cheap enough
+    for the critic's kernels to repeat."""
+    return computed_once(noise_step(cfg, key, n_prev))
+
+
 def target_noise(cfg: DDPGConfig, batch, key) -> jax.Array:
     """Expected's D1 noise terms for the target at ``s'_i = s_{t+1}``: the next noise ``N_{t+1}`` given the
     stored ``N_t`` (under OU; i.i.d. N(0, σ²) under Gaussian noise).  ``[D1, batch, d]``."""
-    return noise_step(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d1, *batch["noise"].shape)))
+    return draws_noise(cfg, key, jnp.broadcast_to(batch["noise"], (cfg.d1, *batch["noise"].shape)))
 
 
 def actor_noise(cfg: DDPGConfig, batch, key) -> jax.Array:
@@ -643,7 +652,7 @@ def actor_noise(cfg: DDPGConfig, batch, key) -> jax.Array:
     ``N_t`` given the stored previous noise ``N_{t-1}`` (``batch["prev_noise"]``, under OU; i.i.d. N(0, σ²) under
     Gaussian noise, which stores no previous noise).  ``[D2, batch, d]``."""
     prev = batch["prev_noise"] if cfg.noise == "ou" else batch["noise"]  # Gaussian: only the shape is used
-    return noise_step(cfg, key, jnp.broadcast_to(prev, (cfg.d2, *prev.shape)))
+    return draws_noise(cfg, key, jnp.broadcast_to(prev, (cfg.d2, *prev.shape)))
 
 
 def critic_targets(cfg: DDPGConfig, ts: TrainState, batch, key) -> jax.Array:
