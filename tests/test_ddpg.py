@@ -187,30 +187,32 @@ def test_the_actor_gradient_through_noise_draws_takes_no_backward_pass_over_them
     assert flops((10, 64, 1)) < 6 * flops((64, 1)), (flops((10, 64, 1)), flops((64, 1)))
 
 
-@pytest.mark.parametrize("layer_norm", [True, False])
-def test_the_draws_noise_is_generated_once_not_once_per_critic_unit(layer_norm):
+@pytest.mark.parametrize("layer_norm,noise", [(True, "gaussian"), (False, "gaussian"), (True, "ou")])
+def test_the_draws_noise_is_generated_once_not_once_per_critic_unit(layer_norm, noise):
     # XLA:CPU fused the noise's generator (the unrolled Threefry) into the draws' [B, D, 64] activations of a
     # one-wide action, computing every number 64 times (Expected's update 2.8x plain DDPG's at 10 agents on
     # InvertedPendulum, 2.25x with the actions made once).
     cfg = ddpg.ddpg_config("quadratic_bandit", env_kwargs={"target": (0.3,)}, criterion="expected",
-                           layer_norm=layer_norm)
+                           layer_norm=layer_norm, noise=noise)
     ts, _ = filled_state(cfg, jax.random.key(0))
     ts = jax.tree.map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, ts)  # the buffer's dtype
-    # the learner's key: prng.fast, whose Threefry is elementwise ops that XLA may fuse anywhere
-    hlo = jax.jit(lambda ts, k: ddpg.update(cfg, ts, prng.fast(k))).lower(ts, jax.random.key(1)).compile().as_text()
+    # the learner's key: prng.fast, whose Threefry is elementwise ops that XLA may fuse anywhere; σ swept, as a
+    # sweep over σ traces it
+    step = jax.vmap(lambda ts, k, s: ddpg.update(cfg.replace(sigma=s), ts, prng.fast(k)), in_axes=(None, None, 0))
+    hlo = jax.jit(step).lower(ts, jax.random.key(1), jnp.array([0.1, 0.3], jnp.float32)).compile().as_text()
     bodies = {m.group(1): m.group(0) for m in re.finditer(r"^(%[\w.-]+) [^\n]*\{$.*?^\}$", hlo, re.S | re.M)}
     wide = [m.group(2) for m in re.finditer(r"= f(?:32|64)\[([\d,]+)\][^\n]* fusion\([^\n]*calls=(%[\w.-]+)", hlo)
             if np.prod([int(x) for x in m.group(1).split(",")]) >= cfg.d2 * cfg.batch_size * cfg.hidden[-1]]
     assert wide  # the draws' activations are fused kernels
     assert not [c for c in wide if "shift-left(" in bodies[c]], "a Threefry inside a kernel over the draws' units"
-    # ... and apart from the actions: made once as the perturbed actions, the generator ran in one loop with the
-    # actor's output broadcast over the draws, 6x slower per number than alone (Expected's update alone 2.07x
-    # plain DDPG's at 100 agents on InvertedPendulum, 1.86x with the noise made once).
+    # ... from the key alone: made once as the perturbed actions, the generator ran in one loop with the actor's
+    # output broadcast over the draws, 6x slower per number than alone (Expected's update alone 2.07x plain
+    # DDPG's at 100 agents on InvertedPendulum, 1.86x with the noise made once).
     fused = [bodies[name] for name in re.findall(r" fusion\([^\n]*calls=(%[\w.-]+)", hlo)]
     generators = [c for c in fused if "shift-left(" in c]
     assert generators
     fed = [c for c in generators if re.search(r"= f(?:32|64)\[\d[\d,]*\][^\n]* parameter\(", c)]
-    assert not fed, "a float array (an action) read by the noise's generator"
+    assert not fed, "a float array (an action, σ, the OU noise) read by the noise's generator"
 
 
 def test_with_sigma_zero_the_three_learners_are_the_same_algorithm():

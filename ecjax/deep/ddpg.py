@@ -492,7 +492,11 @@ def normalize(st: RunningStats, obs: jax.Array) -> jax.Array:
 def noise_step(cfg: DDPGConfig, key, n_prev):
     """The next exploration noise ``n_t`` given ``n_{t-1}``: N(0, σ²) i.i.d., or Ornstein-Uhlenbeck
     ``n_t = n_{t-1} - θ n_{t-1} dt + σ √dt ε``.  Shapes follow ``n_prev``; any leading draw axes broadcast."""
-    eps = prng.normal(key, n_prev.shape, n_prev.dtype)
+    return noise_given(cfg, prng.normal(key, n_prev.shape, n_prev.dtype), n_prev)
+
+
+def noise_given(cfg: DDPGConfig, eps, n_prev):
+    """:func:`noise_step` given its standard normal draw ``eps`` (the shape of ``n_prev``)."""
     if cfg.noise == "gaussian":
         return cfg.sigma * eps
     return n_prev - cfg.ou_theta * n_prev * cfg.ou_dt + cfg.sigma * jnp.sqrt(cfg.ou_dt) * eps
@@ -631,14 +635,14 @@ def _noise_average(cfg: DDPGConfig, q_draws, q_at_mean):
 
 
 def draws_noise(cfg: DDPGConfig, key, n_prev) -> jax.Array:
-    """:func:`noise_step` for Expected's noise draws (``n_prev [D, batch, d]``), stored once.
+    """:func:`noise_step` for Expected's noise draws (``n_prev [D, batch, d]``), its normal numbers stored once.
 
     The critic broadcasts each draw across its units, and XLA:CPU would fuse the generator (the unrolled
     Threefry, the normal's inverse error function) into those kernels, computing every number once per unit.
     Made once as the perturbed actions instead, the generator ran in one loop with the actor's output broadcast
-    over the draws, at 31 ns a number against 5 ns alone; the perturbation (an add and a clip) is cheap enough
-    for the critic's kernels to repeat."""
-    return computed_once(noise_step(cfg, key, n_prev))
+    over the draws, at 31 ns a number against 5 ns alone.  So only the generator's numbers are made once, from
+    the key alone; σ, the OU terms and the perturbation are cheap enough for the critic's kernels to repeat."""
+    return noise_given(cfg, computed_once(prng.normal(key, n_prev.shape, n_prev.dtype)), n_prev)
 
 
 def target_noise(cfg: DDPGConfig, batch, key) -> jax.Array:
