@@ -1,29 +1,36 @@
 """Benchmark: how a sweep scales with the agents per call, and what chunking, sharding and progress cost.
 
-For each learner family, one ``sweep`` call per agent count (tabular α-Q-learning on T-Cliff-Walking,
-1 to 10,000 agents; σ-DDPG on InvertedPendulum, 1 to 300; α-DDQN on Breakout-MinAtar, 1 to 128):
-agent-steps per second (the compiled call alone), compile time, and memory (XLA's figure for the
-compiled call, beside the estimate the sweep plans chunks with).  Then, at the largest count and side
+For each learner family, one ``sweep`` call per agent count on one device (tabular α-Q-learning on
+T-Cliff-Walking, 1 to 10,000 agents; σ-DDPG on InvertedPendulum, 1 to 300; α-DDQN on Breakout-MinAtar,
+1 to 128): agent-steps per second (the compiled call alone), compile time, and memory (XLA's figure for
+the compiled call, beside the estimate the sweep plans chunks with).  Then, at the largest count and side
 by side in the same process, against that one unchunked call on one device:
 
 * chunked: the same agents in 4 calls (``chunk_size = N / 4``): the chunking overhead;
-* sharded: on 2 devices (``devices=2``): the sharding overhead is ``1 - rate_2 / (2 rate_1)``, the
-  share of the ideal 2× that is lost (the process makes 2 host devices, one per core, with
-  ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` set before JAX starts);
-* progress: with the in-loop progress callbacks on (``progress=True``).
+* progress: with the in-loop progress callbacks on (``progress=True``);
+* sharded: on ``--host-devices`` devices, one per core (the process makes them with
+  ``XLA_FLAGS=--xla_force_host_platform_device_count`` set before JAX starts; ``sweep``'s default).
 
-The variants run interleaved, ``--repeats`` times each (the median is kept); compilations are cached
-within the run, so a repeat measures the run alone.  Writes ``results/benchmarks/scaling.json`` and
-``scaling.png``.
+One device is not one core: XLA:CPU runs a program's larger kernels on a thread pool, and one device
+kept 1.4 of 2 cores busy for the deep learners.  So the sharding overhead is taken against one core:
+the same one-device call in a worker process started on one core alone (its CPU affinity, so that
+XLA sizes its threads to it), ``1 - rate_sharded / (devices · rate_one_core)``, the share of the
+ideal speed-up that is lost; the speed-up over one device on every core is recorded beside it.
 
-    python experiments/bench_scaling.py                       # all three families (about 20 min, 2 cores)
+The variants run interleaved (the one-core worker once per round, reusing the run's compilation
+cache), ``--repeats`` times each; the median is kept.  Writes ``results/benchmarks/scaling.json``
+and ``scaling.png``.
+
+    python experiments/bench_scaling.py                       # all three families (about 25 min, 2 cores)
     python experiments/bench_scaling.py --families tabular    # one family
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -42,6 +49,7 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--repeats", type=int, default=2, help="runs of each overhead variant (median kept)")
     p.add_argument("--host-devices", type=int, default=2, help="forced host devices for the sharded variant")
     p.add_argument("--out", default="results")
+    p.add_argument("--one-core-worker", nargs=2, metavar=("FAMILY", "AGENTS"), help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     for f in a.families:
         if f not in FAMILIES:
@@ -55,6 +63,9 @@ def parse(argv=None) -> argparse.Namespace:
         p.error(f"argument --repeats must be >= 1; got {a.repeats}")
     if a.host_devices < 2:
         p.error(f"argument --host-devices must be >= 2; got {a.host_devices}")
+    if a.one_core_worker is None and len(os.sched_getaffinity(0)) < a.host_devices:
+        p.error(f"argument --host-devices ({a.host_devices}) is more than the {len(os.sched_getaffinity(0))} "
+                "core(s) this process may run on: the sharded variant would share cores")
     return a
 
 
@@ -84,18 +95,39 @@ def learner(fam: str, steps: int):
                                         batch_size=32, lr=1e-4, target_period=1_000, eps_anneal_steps=steps // 10)
 
 
-def measure(run, cfg, n: int, steps: int, **kw) -> dict:
+def measure(run, cfg, n: int, steps: int, devices=None, **kw) -> dict:
+    """One ``sweep`` call of ``n`` agents: on the default device alone unless ``devices`` is given (``sweep``'s
+    own default is every device)."""
     from ecjax.sweeps import sweep
 
-    res = sweep(run, cfg, None, seeds=n, **kw)
+    res = sweep(run, cfg, None, seeds=n, devices=devices, **kw)
     t = res.timing
     calls = t["calls"][0]
     xla = calls["xla_agent_bytes"]
-    return {"agents": n, "run_s": t["run_s"], "compile_s": t["compile_s"], "chunks": t["chunks"],
+    return {"agents": n, "devices": t["devices"], "run_s": t["run_s"], "compile_s": t["compile_s"], "chunks": t["chunks"],
             "chunk_width": calls["chunk_width"], "agent_steps_per_s": n * steps / t["run_s"],
             "xla_call_bytes": None if xla is None else xla * calls["chunk_width"],
             "estimate_call_bytes": calls["agent_bytes_estimate"] * calls["chunk_width"],
             "peak_rss_bytes": _peak_rss()}
+
+
+def one_core(fam: str, n: int, a) -> dict:
+    """The one-device call (:func:`measure`: ``run_s``, ``devices``) in a worker process on one core alone (``cores``):
+    the first of this process's cores, set as the worker's CPU affinity before it starts (XLA sizes its threads to
+    it)."""
+    core = min(os.sched_getaffinity(0))
+    cmd = [sys.executable, __file__, "--one-core-worker", fam, str(n), f"--{fam}-steps", str(getattr(a, f"{fam}_steps"))]
+    done = subprocess.run(cmd, env=os.environ.copy(), stdout=subprocess.PIPE, text=True, check=True,
+                          preexec_fn=lambda: os.sched_setaffinity(0, {core}))
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _worker(a) -> None:
+    fam, n = a.one_core_worker[0], int(a.one_core_worker[1])
+    steps = getattr(a, f"{fam}_steps")
+    run, cfg = learner(fam, steps)
+    m = measure(run, cfg, n, steps)
+    print(json.dumps({"run_s": m["run_s"], "devices": m["devices"], "cores": sorted(os.sched_getaffinity(0))}))
 
 
 def _peak_rss() -> int:
@@ -107,13 +139,16 @@ def _peak_rss() -> int:
 def main(argv=None):
     a = parse(argv)
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={a.host_devices}"
+    # Repeats reuse the compiled programs (a cache for this run and its workers only): they measure the run alone.
+    os.environ.setdefault("ECJAX_BENCH_CACHE", tempfile.mkdtemp(prefix="ecjax-bench-cache-"))
     import jax
     import numpy as np
 
-    # Repeats reuse the compiled programs (a cache for this run only): they measure the run alone.
-    jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="ecjax-bench-cache-"))
+    jax.config.update("jax_compilation_cache_dir", os.environ["ECJAX_BENCH_CACHE"])
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    if a.one_core_worker is not None:
+        return _worker(a)
     from ecjax.sweeps.store import provenance, save_json
 
     t_start = time.perf_counter()
@@ -130,26 +165,36 @@ def main(argv=None):
                   f"XLA {(m['xla_call_bytes'] or 0) / 2**20:8.1f} MiB", flush=True)
         N = max(getattr(a, f"{fam}_agents"))
         chunk = max(2, N // 4)
-        variants = {"one_call": {}, "chunked": {"chunk_size": chunk}, "sharded": {"devices": 2},
+        variants = {"one_call": {}, "chunked": {"chunk_size": chunk}, "sharded": {"devices": a.host_devices},
                     "progress": {"progress": True}}
         runs: dict[str, list] = {k: [] for k in variants}
+        one_core_runs = []
         for _ in range(a.repeats):
             for k, kw in variants.items():
                 runs[k].append(measure(run, cfg, N, steps, **kw))
+            one_core_runs.append(one_core(fam, N, a))
+        one_core_s = [r["run_s"] for r in one_core_runs]
         med = {k: float(np.median([r["run_s"] for r in v])) for k, v in runs.items()}
+        med["one_call_one_core"] = float(np.median(one_core_s))
         rate = {k: N * steps / s for k, s in med.items()}
         over = {"chunked": med["chunked"] / med["one_call"] - 1.0,
-                "sharded": 1.0 - rate["sharded"] / (2 * rate["one_call"]),
+                "sharded": 1.0 - rate["sharded"] / (a.host_devices * rate["one_call_one_core"]),
                 "progress": med["progress"] / med["one_call"] - 1.0}
         out["families"][fam] = {
             "steps_per_agent": steps, "config": repr(cfg)[:2000], "curve": curve,
             "overheads_at": N, "chunk_size": chunk, "chunks": runs["chunked"][0]["chunks"],
             "median_run_s": med, "agent_steps_per_s": rate, "overhead": over,
-            "runs_s": {k: [r["run_s"] for r in v] for k, v in runs.items()},
+            "runs_s": {**{k: [r["run_s"] for r in v] for k, v in runs.items()}, "one_call_one_core": one_core_s},
+            "devices": {**{k: v[0]["devices"] for k, v in runs.items()}, "one_call_one_core": one_core_runs[0]["devices"]},
+            "one_core_worker_cores": one_core_runs[0]["cores"],
+            "sharded_speedup": {"over_one_core": rate["sharded"] / rate["one_call_one_core"],
+                                "over_one_device_every_core": rate["sharded"] / rate["one_call"]},
             "meets_target": {k: bool(v < out["target_overhead"]) for k, v in over.items()},
         }
-        print(f"{fam:8s} at {N} agents: chunked {over['chunked']:+.1%}, sharded over 2 devices "
-              f"{over['sharded']:+.1%} of the ideal 2x, progress {over['progress']:+.1%}", flush=True)
+        print(f"{fam:8s} at {N} agents: chunked {over['chunked']:+.1%}, sharded over {a.host_devices} devices "
+              f"{over['sharded']:+.1%} of the ideal {a.host_devices}x over one core "
+              f"({rate['sharded'] / rate['one_call']:.2f}x one device on every core), progress "
+              f"{over['progress']:+.1%}", flush=True)
     out["wall_s"] = time.perf_counter() - t_start
     out.update(provenance())
     folder = os.path.join(a.out, "benchmarks")

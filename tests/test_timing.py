@@ -50,3 +50,27 @@ def test_workers_run_together_and_return_each_last_json_line_or_raise():
     assert workers([say(1), say(2)]) == [{"v": 1}, {"v": 2}]
     with pytest.raises(RuntimeError, match=r"exit codes \[0, 3\]"):
         workers([say(1), [sys.executable, "-c", "raise SystemExit(3)"]])
+
+
+def test_the_scaling_benchmark_times_one_device_and_the_sharding_against_one_core(tmp_path):
+    # Since sweep's default became every device, the benchmark's "one call on one device" ran on both (its
+    # sharding overhead then compared two devices with two); and one device is not one core (XLA's thread pool
+    # kept 1.4 of 2 cores busy), so the ideal speed-up is taken over a worker on one core.
+    import json
+    import os
+    import subprocess
+    from pathlib import Path
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("the sharded variant needs two cores")
+    script = Path(__file__).resolve().parents[1] / "experiments" / "bench_scaling.py"
+    subprocess.run([sys.executable, str(script), "--families", "tabular", "--tabular-agents", "4",
+                    "--tabular-steps", "20", "--repeats", "1", "--out", str(tmp_path)], check=True,
+                   capture_output=True, text=True)
+    fam = json.loads((tmp_path / "benchmarks" / "scaling.json").read_text())["families"]["tabular"]
+    assert [c["devices"] for c in fam["curve"]] == [1]
+    assert fam["devices"] == {"one_call": 1, "chunked": 1, "sharded": 2, "progress": 1, "one_call_one_core": 1}
+    assert len(fam["one_core_worker_cores"]) == 1
+    rate, speedup = fam["agent_steps_per_s"], fam["sharded_speedup"]
+    assert speedup["over_one_core"] == pytest.approx(rate["sharded"] / rate["one_call_one_core"])
+    assert fam["overhead"]["sharded"] == pytest.approx(1 - speedup["over_one_core"] / 2)
