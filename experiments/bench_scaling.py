@@ -104,8 +104,8 @@ def measure(run, cfg, n: int, steps: int, devices=None, **kw) -> dict:
     t = res.timing
     calls = t["calls"][0]
     xla = calls["xla_agent_bytes"]
-    return {"agents": n, "devices": t["devices"], "run_s": t["run_s"], "compile_s": t["compile_s"], "chunks": t["chunks"],
-            "chunk_width": calls["chunk_width"], "agent_steps_per_s": n * steps / t["run_s"],
+    return {"agents": n, "devices": t["devices"], "run_s": t["run_s"], "compile_s": t["compile_s"],
+            "chunks": t["chunks"], "chunk_width": calls["chunk_width"], "agent_steps_per_s": n * steps / t["run_s"],
             "xla_call_bytes": None if xla is None else xla * calls["chunk_width"],
             "estimate_call_bytes": calls["agent_bytes_estimate"] * calls["chunk_width"],
             "peak_rss_bytes": _peak_rss()}
@@ -116,7 +116,8 @@ def one_core(fam: str, n: int, a) -> dict:
     the first of this process's cores, set as the worker's CPU affinity before it starts (XLA sizes its threads to
     it)."""
     core = min(os.sched_getaffinity(0))
-    cmd = [sys.executable, __file__, "--one-core-worker", fam, str(n), f"--{fam}-steps", str(getattr(a, f"{fam}_steps"))]
+    steps = str(getattr(a, f"{fam}_steps"))
+    cmd = [sys.executable, __file__, "--one-core-worker", fam, str(n), f"--{fam}-steps", steps]
     done = subprocess.run(cmd, env=os.environ.copy(), stdout=subprocess.PIPE, text=True, check=True,
                           preexec_fn=lambda: os.sched_setaffinity(0, {core}))
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -138,7 +139,9 @@ def _peak_rss() -> int:
 
 def main(argv=None):
     a = parse(argv)
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={a.host_devices}"
+    if a.one_core_worker is None:  # a worker inherits the flag
+        flags = os.environ.get("XLA_FLAGS", "")
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={a.host_devices}"
     # Repeats reuse the compiled programs (a cache for this run and its workers only): they measure the run alone.
     os.environ.setdefault("ECJAX_BENCH_CACHE", tempfile.mkdtemp(prefix="ecjax-bench-cache-"))
     import jax
@@ -161,7 +164,8 @@ def main(argv=None):
         for n in getattr(a, f"{fam}_agents"):
             m = measure(run, cfg, n, steps)
             curve.append(m)
-            print(f"{fam:8s} {n:6d} agents: {m['agent_steps_per_s']:12,.0f} agent-steps/s, compile {m['compile_s']:.1f}s, "
+            print(f"{fam:8s} {n:6d} agents: {m['agent_steps_per_s']:12,.0f} agent-steps/s, "
+                  f"compile {m['compile_s']:.1f}s, "
                   f"XLA {(m['xla_call_bytes'] or 0) / 2**20:8.1f} MiB", flush=True)
         N = max(getattr(a, f"{fam}_agents"))
         chunk = max(2, N // 4)
@@ -185,7 +189,8 @@ def main(argv=None):
             "overheads_at": N, "chunk_size": chunk, "chunks": runs["chunked"][0]["chunks"],
             "median_run_s": med, "agent_steps_per_s": rate, "overhead": over,
             "runs_s": {**{k: [r["run_s"] for r in v] for k, v in runs.items()}, "one_call_one_core": one_core_s},
-            "devices": {**{k: v[0]["devices"] for k, v in runs.items()}, "one_call_one_core": one_core_runs[0]["devices"]},
+            "devices": {**{k: v[0]["devices"] for k, v in runs.items()},
+                        "one_call_one_core": one_core_runs[0]["devices"]},
             "one_core_worker_cores": one_core_runs[0]["cores"],
             "sharded_speedup": {"over_one_core": rate["sharded"] / rate["one_call_one_core"],
                                 "over_one_device_every_core": rate["sharded"] / rate["one_call"]},
@@ -229,7 +234,8 @@ def plot(out: dict, path: str) -> None:
         ax.set_ylabel("MiB per call", fontsize=8)
         ax.legend(fontsize=7)
         o = d["overhead"]
-        ax.set_title(f"at {d['overheads_at']}: chunked {o['chunked']:+.1%}, sharded {o['sharded']:+.1%}, "
+        ax.set_title(f"at {d['overheads_at']}: chunked {o['chunked']:+.1%}, "
+                     f"sharded {o['sharded']:+.1%} of 2x one core,\n"
                      f"progress {o['progress']:+.1%}", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
