@@ -10,7 +10,9 @@ libraries are timed by the same function.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
+import sys
 import time
 
 import jax
@@ -65,6 +67,22 @@ def workers(commands: list[list[str]], env: dict | None = None) -> list[dict]:
     if any(q.returncode for q in procs):
         raise RuntimeError(f"a worker process failed (exit codes {[q.returncode for q in procs]})")
     return [json.loads(out.strip().splitlines()[-1]) for out in outs]
+
+
+def pinned_worker(cmd: list[str], cores: set[int], env: dict | None = None) -> dict:
+    """Runs ``cmd`` in a fresh process on ``cores`` alone (its CPU affinity, set before it starts, so that XLA and
+    Numba size their threads to it) and returns its record: the JSON object on the last line of its stdout.  A
+    worker that fails raises, naming its cores and the end of its stderr."""
+    # A trampoline sets the affinity and execs the command: a preexec_fn would fork a process whose threads (JAX's)
+    # may hold locks the child then waits on.
+    pin = ("import os, sys; os.sched_setaffinity(0, set(map(int, sys.argv[1].split(','))));"
+           " os.execvp(sys.argv[2], sys.argv[2:])")
+    done = subprocess.run([sys.executable, "-c", pin, ",".join(map(str, sorted(cores))), *cmd], env=env,
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"a worker on cores {sorted(cores)} failed (exit code {done.returncode}):\n"
+                           f"{done.stderr[-3000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def time_agents(algo, agents, steps: int, out: dict, repeats: int = 2) -> dict:

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -115,12 +114,12 @@ def one_core(fam: str, n: int, a) -> dict:
     """The one-device call (:func:`measure`: ``run_s``, ``devices``) in a worker process on one core alone (``cores``):
     the first of this process's cores, set as the worker's CPU affinity before it starts (XLA sizes its threads to
     it)."""
+    from _timing import pinned_worker
+
     core = min(os.sched_getaffinity(0))
     steps = str(getattr(a, f"{fam}_steps"))
     cmd = [sys.executable, __file__, "--one-core-worker", fam, str(n), f"--{fam}-steps", steps]
-    done = subprocess.run(cmd, env=os.environ.copy(), stdout=subprocess.PIPE, text=True, check=True,
-                          preexec_fn=lambda: os.sched_setaffinity(0, {core}))
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return pinned_worker(cmd, {core})
 
 
 def _worker(a) -> None:

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -299,6 +298,8 @@ def agreement(a, ecjax_metrics: dict, numba_q: np.ndarray, numba_qa: np.ndarray)
 
 def spawn(a, worker: str, cores: set[int], count: int, arrays: Path, xla_flags: str = "") -> dict:
     """Runs one worker in a fresh process pinned to ``cores`` (with ``xla_flags`` as XLA_FLAGS); returns its record."""
+    from _timing import pinned_worker
+
     argv = [sys.executable, __file__, "--worker", worker, "--count", str(count), "--arrays", str(arrays),
             "--seeds", str(a.seeds), "--steps", str(a.steps), "--batch-size", str(a.batch_size),
             "--numpy-steps", str(a.numpy_steps), "--loop-agents", str(a.loop_agents)]
@@ -307,10 +308,7 @@ def spawn(a, worker: str, cores: set[int], count: int, arrays: Path, xla_flags: 
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     if xla_flags:
         env["XLA_FLAGS"] = xla_flags
-    done = subprocess.run(argv, env=env, capture_output=True, text=True, preexec_fn=lambda: os.sched_setaffinity(0, cores))
-    if done.returncode != 0:
-        raise SystemExit(f"bench_tabular: the {worker} worker on cores {sorted(cores)} failed:\n{done.stderr[-3000:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return pinned_worker(argv, cores, env)
 
 
 def main(argv=None):

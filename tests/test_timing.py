@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from _timing import check_repeats, fastest, timed, timed_rounds, workers
+from _timing import check_repeats, fastest, pinned_worker, timed, timed_rounds, workers
 
 
 def _calls(log, name):
@@ -74,3 +74,13 @@ def test_the_scaling_benchmark_times_one_device_and_the_sharding_against_one_cor
     rate, speedup = fam["agent_steps_per_s"], fam["sharded_speedup"]
     assert speedup["over_one_core"] == pytest.approx(rate["sharded"] / rate["one_call_one_core"])
     assert fam["overhead"]["sharded"] == pytest.approx(1 - speedup["over_one_core"] / 2)
+
+
+def test_a_pinned_worker_runs_on_its_cores_alone_and_a_failing_one_names_them():
+    import os
+
+    core = min(os.sched_getaffinity(0))
+    cmd = [sys.executable, "-c", "import json, os; print('noise'); print(json.dumps(sorted(os.sched_getaffinity(0))))"]
+    assert pinned_worker(cmd, {core}) == [core]
+    with pytest.raises(RuntimeError, match=rf"cores \[{core}\] failed \(exit code 3\):\n.*boom"):
+        pinned_worker([sys.executable, "-c", "import sys; sys.stderr.write('boom'); sys.exit(3)"], {core})
