@@ -21,7 +21,7 @@ The variants run interleaved (the one-core worker once per round, reusing the ru
 cache), ``--repeats`` times each; the median is kept.  Writes ``results/benchmarks/scaling.json``
 and ``scaling.png``.
 
-    python experiments/bench_scaling.py                       # all three families (about 25 min, 2 cores)
+    python experiments/bench_scaling.py                       # all three families (about 21 min, 2 cores)
     python experiments/bench_scaling.py --families tabular    # one family
 """
 
@@ -111,9 +111,8 @@ def measure(run, cfg, n: int, steps: int, devices=None, **kw) -> dict:
 
 
 def one_core(fam: str, n: int, a) -> dict:
-    """The one-device call (:func:`measure`: ``run_s``, ``devices``) in a worker process on one core alone (``cores``):
-    the first of this process's cores, set as the worker's CPU affinity before it starts (XLA sizes its threads to
-    it)."""
+    """The one-device call (:func:`measure`) in a worker process on one core alone, the first of this process's
+    (its CPU affinity, set before it starts: XLA sizes its threads to it); returns ``run_s``, ``devices``, ``cores``."""
     from _timing import pinned_worker
 
     core = min(os.sched_getaffinity(0))
