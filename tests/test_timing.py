@@ -52,10 +52,30 @@ def test_workers_run_together_and_return_each_last_json_line_or_raise():
         workers([say(1), [sys.executable, "-c", "raise SystemExit(3)"]])
 
 
+def test_the_scaling_benchmark_measures_on_one_device_unless_told(monkeypatch):
+    # Since sweep's default became every device, the benchmark's "one call on one device" passed no devices and
+    # ran on every device (its sharding overhead then compared two devices with two).
+    import ecjax.sweeps
+    import bench_scaling
+
+    calls = []
+
+    class Result:
+        timing = {"run_s": 2.0, "compile_s": 1.0, "chunks": 1, "devices": 1,
+                  "calls": [{"xla_agent_bytes": 8, "chunk_width": 4, "agent_bytes_estimate": 10}]}
+
+    monkeypatch.setattr(ecjax.sweeps, "sweep", lambda *a, **kw: calls.append(kw) or Result())
+    m = bench_scaling.measure(None, None, 4, 10)
+    bench_scaling.measure(None, None, 4, 10, devices=2, chunk_size=2)
+    assert [c["devices"] for c in calls] == [None, 2] and calls[1]["chunk_size"] == 2
+    assert m["devices"] == 1 and m["agent_steps_per_s"] == 20.0 and m["xla_call_bytes"] == 32
+
+
+@pytest.mark.slow
 def test_the_scaling_benchmark_times_one_device_and_the_sharding_against_one_core(tmp_path):
-    # Since sweep's default became every device, the benchmark's "one call on one device" ran on both (its
-    # sharding overhead then compared two devices with two); and one device is not one core (XLA's thread pool
-    # kept 1.4 of 2 cores busy), so the ideal speed-up is taken over a worker on one core.
+    # The whole script on a tiny tabular sweep (about 30-50 s): every variant on the devices it names, and the
+    # sharding taken against a worker on one core (one device is not one core: XLA's thread pool kept 1.4 of 2
+    # cores busy).
     import json
     import os
     import subprocess
