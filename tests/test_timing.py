@@ -81,12 +81,15 @@ def test_the_scaling_benchmark_times_one_device_and_the_sharding_against_one_cor
     import subprocess
     from pathlib import Path
 
-    if len(os.sched_getaffinity(0)) < 2:
-        pytest.skip("the sharded variant needs two cores")
     script = Path(__file__).resolve().parents[1] / "experiments" / "bench_scaling.py"
-    subprocess.run([sys.executable, str(script), "--families", "tabular", "--tabular-agents", "4",
-                    "--tabular-steps", "20", "--repeats", "1", "--out", str(tmp_path)], check=True,
-                   capture_output=True, text=True)
+    done = subprocess.run([sys.executable, str(script), "--families", "tabular", "--tabular-agents", "4",
+                           "--tabular-steps", "20", "--repeats", "1", "--out", str(tmp_path)],
+                          capture_output=True, text=True)
+    if len(os.sched_getaffinity(0)) < 2:  # two devices would share one core: refused before any work, in one line
+        assert done.returncode == 2 and "argument --host-devices (2) is more than the 1 core(s)" in done.stderr
+        assert not (tmp_path / "benchmarks").exists()
+        return
+    assert done.returncode == 0, done.stderr[-2000:]
     fam = json.loads((tmp_path / "benchmarks" / "scaling.json").read_text())["families"]["tabular"]
     assert [c["devices"] for c in fam["curve"]] == [1]
     assert fam["devices"] == {"one_call": 1, "chunked": 1, "sharded": 2, "progress": 1, "one_call_one_core": 1}
