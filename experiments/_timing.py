@@ -59,6 +59,11 @@ def fastest(programs: dict, repeats: int = 2) -> dict[str, float]:
     return {name: seconds for name, (seconds, _) in timed_rounds(programs, repeats).items()}
 
 
+def worker_record(stdout: str) -> dict:
+    """A worker's record: the JSON object on the last line of its stdout (what it printed before is its log)."""
+    return json.loads(stdout.strip().splitlines()[-1])
+
+
 def workers(commands: list[list[str]], env: dict | None = None) -> list[dict]:
     """Starts every command at once (the benchmarks' worker processes), waits for all, and returns each one's
     record: the JSON object on the last line of its stdout.  A worker that fails raises, naming the exit codes."""
@@ -66,7 +71,7 @@ def workers(commands: list[list[str]], env: dict | None = None) -> list[dict]:
     outs = [q.communicate()[0] for q in procs]
     if any(q.returncode for q in procs):
         raise RuntimeError(f"a worker process failed (exit codes {[q.returncode for q in procs]})")
-    return [json.loads(out.strip().splitlines()[-1]) for out in outs]
+    return [worker_record(out) for out in outs]
 
 
 def pinned_worker(cmd: list[str], cores: set[int], env: dict | None = None) -> dict:
@@ -82,7 +87,7 @@ def pinned_worker(cmd: list[str], cores: set[int], env: dict | None = None) -> d
     if done.returncode != 0:
         raise RuntimeError(f"a worker on cores {sorted(cores)} failed (exit code {done.returncode}):\n"
                            f"{done.stderr[-3000:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return worker_record(done.stdout)
 
 
 def time_agents(algo, agents, steps: int, out: dict, repeats: int = 2) -> dict:

@@ -42,7 +42,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from _timing import fastest, random_rows, timed, timed_rounds
+from _timing import fastest, random_rows, timed, timed_rounds, worker_record
 
 from ecjax import prng
 from ecjax.deep import ddpg, replay
@@ -144,7 +144,7 @@ def rejax_rates(python: str, env: str, backend: str, agents, steps, learning_sta
            "--agents", *map(str, agents), "--steps", str(steps), "--learning-starts", str(learning_starts),
            "--buffer-size", str(buffer_size), "--repeats", str(repeats)]
     done = subprocess.run(cmd, capture_output=True, text=True, check=True)
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return worker_record(done.stdout)
 
 
 def main(argv=None):

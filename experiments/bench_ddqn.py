@@ -23,14 +23,13 @@ too, end to end.  Writes ``results/bench_ddqn/benchmark.json`` and ``scaling.png
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
-from _timing import fastest, random_rows
+from _timing import fastest, random_rows, worker_record
 
 from ecjax import prng
 from ecjax.deep import ddqn, replay
@@ -156,7 +155,7 @@ def main(argv=None):
         cmd = [a.rejax_python, str(Path(__file__).with_name("bench_ddqn_rejax.py")), "--steps", str(a.steps),
                "--agents", *map(str, a.agents), "--repeats", str(a.repeats)]
         proc = subprocess.run(cmd, capture_output=True, text=True, check=True)
-        rejax = json.loads(proc.stdout.strip().splitlines()[-1])
+        rejax = worker_record(proc.stdout)
         for n in a.agents:
             r = rejax["agent_steps_per_s"][str(n)]
             rows[str(n)]["rejax_dqn"] = r
