@@ -13,9 +13,9 @@
    * reference points: one 2048² @ 2048² matmul, and one shared-weight [6400, 64] @ [64, 64].
 
    Each kernel runs inside one jitted ``fori_loop`` (a dynamic trip count, so one compile; each
-   iteration's weights get a negligible scalar from the previous iteration's output, so nothing is
-   hoisted; the data stay fixed, where the update-alone timings below sample their batches as the
-   learner does), warmed up twice, then timed
+   iteration's weights get a negligible scalar from the previous iteration's outputs, which are the loop's
+   carry, so nothing is hoisted and nothing but the kernel is timed; the data stay fixed, where the
+   update-alone timings below sample their batches as the learner does), warmed up twice, then timed
    as the median of ``--repeats`` windows of at least ``--window`` seconds.
    GFLOP/s = 2·M·N·K summed over the kernel's matmuls (analytic, written beside each case) / seconds.
 2. The same kernels under each ``--xla-flags`` variant (candidate XLA:CPU options of jaxlib 0.10.2, whose
@@ -190,19 +190,25 @@ def cases(agents, dtypes):
 
 # ------------------------------------------------------------------------------------------- timing
 def _looped(fn, weights):
-    """``(args, reps) -> scalar``: ``fn`` run ``reps`` times in one ``fori_loop``; each iteration adds a
-    negligible scalar from the previous output to the weights (argument ``weights``), so no iteration can be
-    hoisted.  The data stay fixed, so XLA may hoist data-only work (a transposed copy of the batch) out of the
-    loop; ``bench_ddpg``/``bench_ddqn``'s update alone samples a new batch each update, as the learner does."""
+    """``(args, reps) -> outputs``: ``fn`` run ``reps`` times in one ``fori_loop``, its last outputs returned.
+
+    Each iteration adds a negligible scalar from one element of each of the previous iteration's outputs to the
+    weights (argument ``weights``), so no iteration can be hoisted, and the outputs are the loop's carry, so every
+    iteration computes them whole.  Nothing else is done with them: a reduction over them is not the kernel's
+    work, and XLA:CPU runs a mean over a [100, 400, 64] gradient as a YNNPACK reduce-window that takes longer
+    than the forward and backward passes themselves.  The
+    data stay fixed, so XLA may hoist data-only work (a transposed copy of the batch) out of the loop;
+    ``bench_ddpg``/``bench_ddqn``'s update alone samples a new batch each update, as the learner does."""
 
     def run(args, reps):
-        def body(_, c):
+        def body(_, out):
+            c = sum(leaf.reshape(-1)[0].astype(jnp.float32) for leaf in jax.tree.leaves(out))
             a = list(args)
-            a[weights] = jax.tree.map(lambda w: w + c.astype(w.dtype), a[weights])
-            s = sum(jnp.mean(leaf.astype(jnp.float32)) for leaf in jax.tree.leaves(fn(*a)))
-            return jnp.clip(s, -1.0, 1.0) * 1e-30
+            a[weights] = jax.tree.map(lambda w: w + (jnp.clip(c, -1.0, 1.0) * 1e-30).astype(w.dtype), a[weights])
+            return fn(*a)
 
-        return jax.lax.fori_loop(0, reps, body, jnp.float32(0.0))
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *args))
+        return jax.lax.fori_loop(0, reps, body, zeros)
 
     return run
 

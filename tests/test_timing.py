@@ -107,3 +107,20 @@ def test_a_pinned_worker_runs_on_its_cores_alone_and_a_failing_one_names_them():
     assert pinned_worker(cmd, {core}) == [core]
     with pytest.raises(RuntimeError, match=rf"cores \[{core}\] failed \(exit code 3\):\n.*boom"):
         pinned_worker([sys.executable, "-c", "import sys; sys.stderr.write('boom'); sys.exit(3)"], {core})
+
+
+def test_the_ceiling_loop_times_the_kernel_alone_and_computes_its_outputs_whole():
+    # A mean over the outputs is not the kernel's work: XLA:CPU ran one over a [100, 400, 64] gradient as a
+    # YNNPACK reduce-window slower than the kernel itself (the ceiling's "100-agent anomaly").
+    import numpy as np
+    import bench_ceiling
+
+    kernel = jax.vmap(jax.grad(lambda w, x: jnp.sum(jnp.tanh(x @ w))))  # its gradient needs no reduction
+    w = jax.random.normal(jax.random.key(0), (3, 8, 5), jnp.float32) * 0.3
+    x = jax.random.normal(jax.random.key(1), (3, 4, 8), jnp.float32)
+    run = jax.jit(bench_ceiling._looped(kernel, 0))
+    hlo = run.lower((w, x), jnp.int32(1)).compile().as_text()
+    assert [line for line in hlo.splitlines() if " reduce(" in line or " reduce-window(" in line] == []
+    out = run((w, x), jnp.int32(3))
+    assert out.shape == w.shape
+    np.testing.assert_allclose(out, kernel(w, x), rtol=1e-5, atol=1e-6)
