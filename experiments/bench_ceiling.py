@@ -26,9 +26,10 @@
    kernel whose process dies (oneDNN aborts on some shapes) is recorded as such, and the rest run in a
    new process.  ``--probe-flags`` variants are only compiled (fp32, 100 agents): does the compiled
    program change at all, and which library gets the dots?
-3. Each learner's network update alone, timed with ``bench_ddpg.parts`` / ``bench_ddqn.parts`` (the
+3. Each learner's network update alone, ``bench_ddpg`` / ``bench_ddqn``'s update program (the
    shared settings: DDPG MLP (64, 64) batch 64; DDQN MLP (64, 64) batch 32), as a fraction of the
-   ceiling at its shapes (the fp32 forward + backward MLP kernel at the same batch and agent count).
+   ceiling at its shapes (the fp32 forward + backward MLP kernel at the same batch and agent count, timed
+   in the same rounds as the update, as many passes as it has updates; the kernel phase's figure beside it).
    FLOPs per update: the dot instructions of XLA's compiled HLO of one vmapped update, counted
    (2·|out|·|contracted|); ``cost_analysis()['flops']`` (which also counts elementwise work and Adam)
    is recorded beside it.
@@ -341,6 +342,19 @@ def _abstract(f, *args):
     return hlo_dot_flops(c.as_text()), float((ca or {}).get("flops", float("nan")))
 
 
+def _with_ceiling(update, case_name, n, reps) -> tuple[float, float]:
+    """(seconds of the update program ``(fn, keys)``, GFLOP/s of the ceiling kernel ``case_name`` at ``n``
+    agents), timed in the same rounds (``_timing.fastest``), the kernel looped ``reps`` times: as many
+    forward + backward passes as the program has updates, so both take about as long and the host's drift
+    over minutes cannot bias their ratio (the kernel phase runs in another process, minutes earlier)."""
+    from _timing import fastest
+
+    case = next(c for c in cases([n], ["fp32"]) if c["name"] == case_name)
+    secs = fastest({"update": update, "ceiling": (_looped(case["fn"], case["weights"]), case["args"],
+                                                  jnp.int32(reps))}, repeats=2)
+    return secs["update"], case["flops"] * reps / secs["ceiling"] / 1e9
+
+
 def update_alone(agents) -> dict:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_ddpg
@@ -353,7 +367,9 @@ def update_alone(agents) -> dict:
         for n in agents:
             n_updates = max(250, 2000 // n)
             shared, _ = bench_ddpg.configs(env, control.default_backend(env), 250 + n_updates, 250, 10_000)
-            secs = bench_ddpg.parts(shared, n, repeats=2, names=("update",))["update"]
+            case = f"ddpg_critic_{env}_b64_fwdbwd_fp32"
+            secs, ceiling = _with_ceiling(bench_ddpg.part_programs(shared, n, ("update",))["update"], case, n,
+                                          n_updates)
             keys = jax.random.split(jax.random.key(0), n)
             ts = jax.eval_shape(jax.vmap(lambda k: ddpg.init(shared, k)), keys)
             B, O, d = shared.batch_size, shared.obs_size, shared.action_size
@@ -364,13 +380,14 @@ def update_alone(agents) -> dict:
             dot, ca = _abstract(jax.vmap(lambda t, b, k: ddpg.learn(shared, t, b, k, k)[0]), ts, batch, keys)
             out[f"ddpg_{env}_{n}"] = dict(learner="ddpg", env=env, agents=n, updates=n_updates, seconds=secs,
                                           dot_flops_per_update=dot, cost_analysis_flops_per_update=ca,
-                                          ceiling_case=f"ddpg_critic_{env}_b64_fwdbwd_fp32")
+                                          ceiling_case=case, ceiling_gflops_same_rounds=ceiling)
             print(f"ddpg {env} n={n}: {n * n_updates / secs:.0f} updates/s, {dot * n_updates / secs / 1e9:.2f} "
                   "GFLOP/s (dots)", file=sys.stderr, flush=True)
     for n in agents:
         n_updates = max(240, 2000 // n // 20 * 20)
         shared, _ = bench_ddqn.configs(1000 + n_updates)
-        secs = bench_ddqn.parts(shared, n, repeats=2, names=("update",))["update"]
+        case = "ddqn_mlp_b32_fwdbwd_fp32"
+        secs, ceiling = _with_ceiling(bench_ddqn.part_programs(shared, n, ("update",))["update"], case, n, n_updates)
         net = ddqn.network(shared)
         keys = jax.random.split(jax.random.key(0), n)
         ts = jax.eval_shape(jax.vmap(lambda k: ddqn.init(shared, net, k)), keys)
@@ -384,7 +401,7 @@ def update_alone(agents) -> dict:
         out[f"ddqn_{n}"] = dict(learner="ddqn", env="Breakout-MinAtar", agents=n, updates=n_updates, seconds=secs,
                                 dot_flops_per_update=dot, cost_analysis_flops_per_update=ca,
                                 cost_analysis_note="target and gradient only (no Adam)",
-                                ceiling_case="ddqn_mlp_b32_fwdbwd_fp32")
+                                ceiling_case=case, ceiling_gflops_same_rounds=ceiling)
         print(f"ddqn n={n}: {n * n_updates / secs:.0f} updates/s, {dot * n_updates / secs / 1e9:.2f} GFLOP/s (dots)",
               file=sys.stderr, flush=True)
     for r in out.values():
@@ -416,11 +433,13 @@ def markdown(rec) -> str:
             lines += ["", f"Update alone under {u['label']}: {u.get('error')}"]
             continue
         lines += ["", f"## Update alone vs the ceiling at its shapes (XLA_FLAGS variant: {u['label']}; fp32)", "",
-                  "| learner | agents | updates/s | dot GFLOP/s | ceiling GFLOP/s (fwd+bwd MLP kernel) | fraction "
-                  "| cost_analysis / dot FLOPs |", "|---|---:|---:|---:|---:|---:|---:|"]
+                  "| learner | agents | updates/s | dot GFLOP/s | ceiling GFLOP/s (fwd+bwd MLP kernel, same rounds) "
+                  "| fraction | the kernel phase's ceiling | cost_analysis / dot FLOPs |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for r in u["update_alone"].values():
             lines.append(f"| {r['learner']} {r['env']} | {r['agents']} | {r['updates_per_s']:.0f} | "
                          f"{r['achieved_gflops']:.2f} | {r['ceiling_gflops']:.2f} | {r['fraction_of_ceiling']:.2f} | "
+                         f"{r['ceiling_gflops_kernel_phase']:.2f} | "
                          f"{r['cost_analysis_flops_per_update'] / max(r['dot_flops_per_update'], 1):.2f} |")
     if rec.get("probes"):
         lines += ["", "## Flags only compiled (fp32, 100 agents): the same compiled program as the default flags?", ""]
@@ -515,8 +534,9 @@ def main(argv=None):
             kern = next((v for v in rec["variants"] if v["label"] == (f or "default") and "kernels" in v), base)
             for r in u.get("update_alone", {}).values():
                 key = f"{r['ceiling_case']}@{r['agents']}"
-                r["ceiling_gflops"] = (kern["kernels"].get(key) or base["kernels"][key])["gflops"]
-                r["ceiling_gflops_default_flags"] = base["kernels"][f"{r['ceiling_case']}@{r['agents']}"]["gflops"]
+                r["ceiling_gflops"] = r["ceiling_gflops_same_rounds"]
+                r["ceiling_gflops_kernel_phase"] = (kern["kernels"].get(key) or base["kernels"][key])["gflops"]
+                r["ceiling_gflops_kernel_phase_default_flags"] = base["kernels"][key]["gflops"]
                 r["fraction_of_ceiling"] = r["achieved_gflops"] / r["ceiling_gflops"]
             rec["update_alone"].append(u)
     rec["flops_note"] = ("kernels: analytic 2·M·N·K over the kernel's matmuls ('flops'; 'hlo_dot_flops' is the "
