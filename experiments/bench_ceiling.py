@@ -197,9 +197,9 @@ def _looped(fn, weights):
     weights (argument ``weights``), so no iteration can be hoisted, and the outputs are the loop's carry, so every
     iteration computes them whole.  Nothing else is done with them: a reduction over them is not the kernel's
     work, and XLA:CPU runs a mean over a [100, 400, 64] gradient as a YNNPACK reduce-window that takes longer
-    than the forward and backward passes themselves.  The
-    data stay fixed, so XLA may hoist data-only work (a transposed copy of the batch) out of the loop;
-    ``bench_ddpg``/``bench_ddqn``'s update alone samples a new batch each update, as the learner does."""
+    than the forward and backward passes themselves.  The data stay fixed, so XLA may hoist data-only work (a
+    transposed copy of the batch) out of the loop; ``bench_ddpg``/``bench_ddqn``'s update alone samples a new
+    batch each update, as the learner does."""
 
     def run(args, reps):
         def body(_, out):

@@ -124,3 +124,19 @@ def test_the_ceiling_loop_times_the_kernel_alone_and_computes_its_outputs_whole(
     out = run((w, x), jnp.int32(3))
     assert out.shape == w.shape
     np.testing.assert_allclose(out, kernel(w, x), rtol=1e-5, atol=1e-6)
+
+
+def test_the_update_alone_and_its_ceiling_kernel_are_timed_in_the_same_rounds(monkeypatch):
+    # The fraction of the ceiling divided the update's rate by the kernel's from another process, minutes earlier.
+    import _timing
+    import bench_ceiling
+
+    seen = []
+    monkeypatch.setattr(_timing, "fastest", lambda programs, repeats: seen.append(programs) or
+                        {"update": 2.0, "ceiling": 0.5})
+    update = (lambda k: k, jnp.zeros(1))
+    secs, gflops = bench_ceiling._with_ceiling(update, "ddqn_mlp_b32_fwdbwd_fp32", 1, 7)
+    case = next(c for c in bench_ceiling.cases([1], ["fp32"]) if c["name"] == "ddqn_mlp_b32_fwdbwd_fp32")
+    assert len(seen) == 1 and set(seen[0]) == {"update", "ceiling"} and seen[0]["update"] is update
+    assert int(seen[0]["ceiling"][-1]) == 7  # as many kernel passes as the program has updates
+    assert secs == 2.0 and gflops == case["flops"] * 7 / 0.5 / 1e9
