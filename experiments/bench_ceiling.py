@@ -59,6 +59,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import _timing
 from ecjax.deep.networks import patches3x3
 from ecjax.sweeps.store import provenance, save_json
 
@@ -187,6 +188,11 @@ def cases(agents, dtypes):
         yield dict(name=f"shared_6400x64x64_{tag}", group="reference", agents=1, fn=jnp.matmul, weights=1,
                    args=(_rand(k[2], (6400, 64), dt), _rand(k[3], (64, 64), dt, 0.125)),
                    flops=2 * 6400 * 64 * 64, shape="[6400, 64] @ [64, 64], one weight for all rows")
+
+
+def case_named(name: str, agents: int, dtype: str = "fp32") -> dict:
+    """The kernel ``name`` of :func:`cases` at ``agents`` agents."""
+    return next(c for c in cases([agents], [dtype]) if c["name"] == name)
 
 
 # ------------------------------------------------------------------------------------------- timing
@@ -347,11 +353,9 @@ def _with_ceiling(update, case_name, n, reps) -> tuple[float, float]:
     agents), timed in the same rounds (``_timing.fastest``), the kernel looped ``reps`` times: as many
     forward + backward passes as the program has updates, so both take about as long and the host's drift
     over minutes cannot bias their ratio (the kernel phase runs in another process, minutes earlier)."""
-    from _timing import fastest
-
-    case = next(c for c in cases([n], ["fp32"]) if c["name"] == case_name)
-    secs = fastest({"update": update, "ceiling": (_looped(case["fn"], case["weights"]), case["args"],
-                                                  jnp.int32(reps))}, repeats=2)
+    case = case_named(case_name, n)
+    kernel = (_looped(case["fn"], case["weights"]), case["args"], jnp.int32(reps))
+    secs = _timing.fastest({"update": update, "ceiling": kernel}, repeats=2)
     return secs["update"], case["flops"] * reps / secs["ceiling"] / 1e9
 
 

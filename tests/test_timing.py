@@ -136,7 +136,7 @@ def test_the_update_alone_and_its_ceiling_kernel_are_timed_in_the_same_rounds(mo
                         {"update": 2.0, "ceiling": 0.5})
     update = (lambda k: k, jnp.zeros(1))
     secs, gflops = bench_ceiling._with_ceiling(update, "ddqn_mlp_b32_fwdbwd_fp32", 1, 7)
-    case = next(c for c in bench_ceiling.cases([1], ["fp32"]) if c["name"] == "ddqn_mlp_b32_fwdbwd_fp32")
+    case = bench_ceiling.case_named("ddqn_mlp_b32_fwdbwd_fp32", 1)
     assert len(seen) == 1 and set(seen[0]) == {"update", "ceiling"} and seen[0]["update"] is update
     assert int(seen[0]["ceiling"][-1]) == 7  # as many kernel passes as the program has updates
     assert secs == 2.0 and gflops == case["flops"] * 7 / 0.5 / 1e9
