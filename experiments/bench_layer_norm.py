@@ -8,7 +8,9 @@ over agents (per-agent weights and data, as the sweeps run them) at 1, 10 and 10
 * ``none``: no norm (the shared setting's layer);
 * ``flax``: ``flax.linen.LayerNorm`` (what ``ddpg.Actor`` / ``ddpg.Critic`` use; E[x²] − E[x]², ε = 1e-6);
 * ``custom_vjp``: the same function with a hand-written backward (two row reductions, one pass), to see
-  whether autodiff's backward is what costs.
+  whether autodiff's backward is what costs;
+* ``fused``: ``ecjax.deep.fused_norm.layer_norm_relu``, what ``ddpg.Actor`` / ``ddpg.Critic`` use now: the norm
+  and its ReLU as one kernel forward and one backward (Numba, called through XLA's FFI).
 
 Each case is one jitted ``fori_loop`` (``--iters`` steps at 10 agents × 64 rows, as many as the same work
 elsewhere), warmed up, then timed ``--repeats`` times
@@ -33,6 +35,8 @@ from pathlib import Path
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+from ecjax.deep.fused_norm import layer_norm_relu
 
 VARIANTS = ("", "--xla_cpu_experimental_ynn_fusion_type=-reduce,-eltwise",
             "--xla_cpu_experimental_ynn_fusion_type=-dot,-reduce,-eltwise")
@@ -64,13 +68,15 @@ def custom_norm(x, g, b):
 
 
 custom_norm.defvjp(_norm_fwd, _norm_bwd)
-NORMS = {"none": lambda x, g, b: x, "flax": flax_norm, "custom_vjp": custom_norm}
+# each the norm and its ReLU
+NORMS = {"none": lambda x, g, b: jax.nn.relu(x), "flax": lambda *a: jax.nn.relu(flax_norm(*a)),
+         "custom_vjp": lambda *a: jax.nn.relu(custom_norm(*a)), "fused": layer_norm_relu}
 
 
 def program(norm, agents: int, rows: int, iters: int, width: int = 64):
     """A compiled ``fori_loop`` of ``iters`` SGD steps of one layer, vmapped over agents, and its inputs."""
     def loss(p, x, c):
-        return jnp.sum(jax.nn.relu(norm(x @ p["w"], p["g"], p["b"])) * c)
+        return jnp.sum(norm(x @ p["w"], p["g"], p["b"]) * c)
 
     def run(p, x, c):
         step = lambda i, p: jax.tree.map(lambda a, d: a - 1e-3 * d, p, jax.grad(loss)(p, x, c))
@@ -109,13 +115,13 @@ def markdown(rec) -> str:
              "One 64-wide hidden layer, forward + backward + SGD, "
              "vmapped over agents; µs per step (minimum of the interleaved repeats) and the speed with the norm as a "
              "fraction of the speed without (`none / norm`).", "",
-             "| XLA_FLAGS | agents × rows | none µs | flax LayerNorm µs (fraction) | custom-VJP norm µs (fraction) |",
-             "|---|---|---:|---:|---:|"]
+             "| XLA_FLAGS | agents × rows | none µs | flax LayerNorm µs (fraction) | custom-VJP norm µs (fraction) "
+             "| fused kernels µs (fraction) |", "|---|---|---:|---:|---:|---:|"]
     for flags, res in rec["variants"].items():
         for shape, r in res.items():
             us, fr = r["us_per_step"], r["speed_vs_none"]
             lines.append(f"| `{flags or 'default'}` | {shape} | {us['none']:.1f} | {us['flax']:.1f} ({fr['flax']:.2f}) | "
-                         f"{us['custom_vjp']:.1f} ({fr['custom_vjp']:.2f}) |")
+                         f"{us['custom_vjp']:.1f} ({fr['custom_vjp']:.2f}) | {us['fused']:.1f} ({fr['fused']:.2f}) |")
     lines += ["", "    python experiments/bench_layer_norm.py", ""]
     return "\n".join(lines)
 

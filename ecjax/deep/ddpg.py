@@ -42,6 +42,7 @@ from ecjax import _checks, prng
 from ecjax import criterion as crit
 from ecjax._numerics import computed_once
 from ecjax.deep import health, replay
+from ecjax.deep.fused_norm import layer_norm_relu
 from ecjax.sweeps import agents, fields, metrics, progress
 from ecjax.envs import control
 
@@ -258,9 +259,9 @@ class Actor(nn.Module):
     @nn.compact
     def __call__(self, obs):
         x = obs
-        for h in self.hidden:
+        for i, h in enumerate(self.hidden):
             x = nn.Dense(h)(x)
-            x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)
+            x = layer_norm_relu(x, *_Affine(name=f"LayerNorm_{i}")(h)) if self.layer_norm else nn.relu(x)
         out = nn.Dense(self.action_size, kernel_init=_shift(nn.initializers.uniform(6e-3)),
                        bias_init=_shift(nn.initializers.uniform(6e-3)), name="out")(x)
         return jnp.tanh(out)
@@ -420,20 +421,19 @@ class Critic(nn.Module):
         for i, h in enumerate(self.hidden):
             if i != 1:
                 x = nn.Dense(h, name=f"Dense_{i}")(x)
-                x = nn.LayerNorm(name=f"LayerNorm_{i}")(x) if self.layer_norm else x
+                x = layer_norm_relu(x, *_Affine(name=f"LayerNorm_{i}")(h)) if self.layer_norm else nn.relu(x)
+                continue
+            u, k_a = JoinDense(h, name="Dense_1")(x, d)
+            if action.ndim > u.ndim == 2 and i == len(self.hidden) - 1:  # D draws into the last layer
+                norm = _Affine(name="LayerNorm_1")(h) if self.layer_norm else None
+                kernel, bias = _DenseParams(1, name="out", **out_init)(h)
+                return draws_q(u, k_a, action, norm, kernel[:, 0], bias[0])
+            if not self.layer_norm:
+                x = nn.relu(u + action @ k_a)
+            elif action.ndim > u.ndim:  # draws sharing each u: the norm's statistics from u's
+                x = nn.relu(join_layer_norm(u, k_a, action, *_Affine(name="LayerNorm_1")(h)))
             else:
-                u, k_a = JoinDense(h, name="Dense_1")(x, d)
-                if action.ndim > u.ndim == 2 and i == len(self.hidden) - 1:  # D draws into the last layer
-                    norm = _Affine(name="LayerNorm_1")(h) if self.layer_norm else None
-                    kernel, bias = _DenseParams(1, name="out", **out_init)(h)
-                    return draws_q(u, k_a, action, norm, kernel[:, 0], bias[0])
-                if not self.layer_norm:
-                    x = u + action @ k_a
-                elif action.ndim > u.ndim:  # draws sharing each u: the norm's statistics from u's
-                    x = join_layer_norm(u, k_a, action, *_Affine(name="LayerNorm_1")(h))
-                else:
-                    x = nn.LayerNorm(name="LayerNorm_1")(u + action @ k_a)
-            x = nn.relu(x)
+                x = layer_norm_relu(u + action @ k_a, *_Affine(name="LayerNorm_1")(h))
         if len(self.hidden) == 1:
             u, k_a = JoinDense(1, name="out", **out_init)(x, d)
             return (u + action @ k_a)[..., 0]

@@ -1,0 +1,250 @@
+"""``relu(LayerNorm(x))`` as one kernel each way on the CPU: the paper setting's normalised hidden layers.
+
+XLA:CPU (jaxlib 0.10.2) compiles flax's ``nn.LayerNorm`` followed by a ReLU into separate kernels between the
+layer's matmuls: the two row reductions, the normalisation, and in the backward pass four more reductions and
+their elementwise work.  At the learners' sizes (64 units, 64 rows, 1-100 agents) each kernel costs about as much
+as a matmul, and a 64-wide layer with the norm ran at 0.35-0.70 of its speed without (forward, backward and an
+SGD step; ``experiments/bench_layer_norm.py``).  Here the forward pass (the statistics, the normalisation, scale,
+bias and ReLU) is one loop per row, and the backward pass (the ReLU mask, ``∂x``, ``∂scale``, ``∂bias``) another,
+both Numba ``cfunc`` handlers called through XLA's typed FFI (``jax.ffi.ffi_call``, read the way
+:mod:`ecjax.envs.mujoco_kernels` reads XLA's call frame).
+
+:func:`layer_norm_relu` computes flax's layer norm (variance E[x²] − E[x]², clipped at 0, ε inside the square
+root) to float32 rounding: the kernels sum in their own order, so the bits differ from ``nn.LayerNorm``'s in the
+last places; each row's result depends on that row and its parameters alone, never on the batch it came in.  Off
+the CPU, or for other dtypes than float32, the same function runs as ``jax.numpy`` code.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numba
+import numpy as np
+from numba import types
+from numba.extending import intrinsic
+
+from ecjax.host_call import FFI_MAJOR, FFI_MINOR, ffi_layout, register_cpu_handler
+
+# XLA's structs (xla/ffi/api/c_api.h, API 0.x): the byte offsets read, literal so that Numba's cache follows this
+# file; checked against ecjax.host_call's ctypes mirrors (ffi_layout) before a handler is registered.
+_LAYOUT = {"frame.extension_start": 8, "frame.args.items": 72, "frame.rets.items": 112, "buffer.data": 24,
+           "buffer.rank": 32, "buffer.dims": 40, "extension.type": 8, "metadata_extension.metadata": 24,
+           "metadata.api_version.major_version": 24, "metadata.api_version.minor_version": 28, "metadata.traits": 32}
+_FRAME_EXT, _ARGS, _RETS = (_LAYOUT[k] for k in ("frame.extension_start", "frame.args.items", "frame.rets.items"))
+_DATA, _RANK, _DIMS = (_LAYOUT[k] for k in ("buffer.data", "buffer.rank", "buffer.dims"))
+_EXT_TYPE, _EXT_METADATA = _LAYOUT["extension.type"], _LAYOUT["metadata_extension.metadata"]
+_META_MAJOR, _META_MINOR, _META_TRAITS = (_LAYOUT[f"metadata.{k}"] for k in ("api_version.major_version",
+                                                                               "api_version.minor_version", "traits"))
+_METADATA_EXTENSION = 1
+# Reassociation lets LLVM vectorise the row sums; no flag that assumes finite values: a diverged agent's NaNs
+# must come through as they do from jax.numpy (ecjax.deep.health looks for them).
+_FASTMATH = {"reassoc", "contract"}
+TARGETS = {"forward": "ecjax_layer_norm_relu_fwd", "backward": "ecjax_layer_norm_relu_bwd"}
+
+
+@intrinsic
+def _pointer(typingctx, addr):
+    """An int64 address as a ``void*`` (Numba has no cast of its own)."""
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
+    return types.voidptr(types.int64), codegen
+
+
+@numba.njit(inline="always")
+def _word(addr):
+    return numba.carray(_pointer(addr), (1,), np.int64)[0]
+
+
+@numba.njit(inline="always")
+def _answered_metadata(frame):
+    """XLA first calls a handler with a metadata extension, asking which FFI version it was built for."""
+    ext = _word(frame + _FRAME_EXT)
+    if ext == 0:
+        return False
+    if numba.carray(_pointer(ext + _EXT_TYPE), (1,), np.int32)[0] == _METADATA_EXTENSION:
+        meta = _word(ext + _EXT_METADATA)
+        numba.carray(_pointer(meta + _META_MAJOR), (1,), np.int32)[0] = FFI_MAJOR
+        numba.carray(_pointer(meta + _META_MINOR), (1,), np.int32)[0] = FFI_MINOR
+        numba.carray(_pointer(meta + _META_TRAITS), (1,), np.uint32)[0] = 0
+    return True
+
+
+@numba.njit(inline="always")
+def _buffer(frame, items, i, groups_of):
+    """The ``i``-th argument (``items`` = _ARGS) or result (_RETS) as float32 ``[G, R, H]``: ``H`` its last axis,
+    ``R`` its second last (1 for ``groups_of=1``, a per-group parameter), ``G`` the product of the rest."""
+    buf = _word(_word(frame + items) + 8 * i)
+    rank = _word(buf + _RANK)
+    dims = numba.carray(_pointer(_word(buf + _DIMS)), (rank,), np.int64)
+    H = dims[rank - 1]
+    R = dims[rank - 2] if groups_of == 2 and rank >= 2 else 1
+    size = 1
+    for k in range(rank):
+        size *= dims[k]
+    return numba.carray(_pointer(_word(buf + _DATA)), (size // (R * H), R, H), np.float32)
+
+
+@numba.cfunc(types.int64(types.int64), nopython=True, fastmath=_FASTMATH, cache=True)
+def _forward(frame):
+    """Args ``x [G, R, H]``, ``scale, bias [G, H]``; results ``y = relu(LN(x)) [G, R, H]``, ``x̂ [G, R, H]``,
+    ``1/σ [G, R]``."""
+    if _answered_metadata(frame):
+        return 0
+    x, scale, bias = _buffer(frame, _ARGS, 0, 2), _buffer(frame, _ARGS, 1, 1), _buffer(frame, _ARGS, 2, 1)
+    y, xhat, rstd = _buffer(frame, _RETS, 0, 2), _buffer(frame, _RETS, 1, 2), _buffer(frame, _RETS, 2, 1)
+    G, R, H = x.shape
+    inv = np.float32(1.0) / np.float32(H)
+    for g in range(G):
+        for i in range(R):
+            s, s2 = np.float32(0.0), np.float32(0.0)
+            for j in range(H):
+                v = x[g, i, j]
+                s += v
+                s2 += v * v
+            mean = s * inv
+            var = s2 * inv - mean * mean
+            if var < 0:  # rounding; NaN stays NaN, as in jnp.maximum
+                var = np.float32(0.0)
+            r = np.float32(1.0) / np.sqrt(var + np.float32(1e-6))
+            rstd[g, 0, i] = r
+            for j in range(H):
+                u = (x[g, i, j] - mean) * r
+                xhat[g, i, j] = u
+                z = u * scale[g, 0, j] + bias[g, 0, j]
+                y[g, i, j] = np.float32(0.0) if z <= 0 else z  # relu; NaN stays NaN
+    return 0
+
+
+@numba.cfunc(types.int64(types.int64), nopython=True, fastmath=_FASTMATH, cache=True)
+def _backward(frame):
+    """Args ``∂y [G, R, H]``, ``x̂ [G, R, H]``, ``1/σ [G, R]``, ``scale, bias [G, H]``; results ``∂x [G, R, H]``,
+    ``∂scale, ∂bias [G, H]``."""
+    if _answered_metadata(frame):
+        return 0
+    dy, xhat, rstd = _buffer(frame, _ARGS, 0, 2), _buffer(frame, _ARGS, 1, 2), _buffer(frame, _ARGS, 2, 1)
+    scale, bias = _buffer(frame, _ARGS, 3, 1), _buffer(frame, _ARGS, 4, 1)
+    dx, dscale, dbias = _buffer(frame, _RETS, 0, 2), _buffer(frame, _RETS, 1, 1), _buffer(frame, _RETS, 2, 1)
+    G, R, H = dy.shape
+    inv = np.float32(1.0) / np.float32(H)
+    for g in range(G):
+        for j in range(H):
+            dscale[g, 0, j] = 0.0
+            dbias[g, 0, j] = 0.0
+        for i in range(R):
+            m1, m2 = np.float32(0.0), np.float32(0.0)
+            for j in range(H):
+                u = xhat[g, i, j]
+                dz = dy[g, i, j] if u * scale[g, 0, j] + bias[g, 0, j] > 0 else np.float32(0.0)  # jax's relu'
+                dscale[g, 0, j] += dz * u
+                dbias[g, 0, j] += dz
+                du = dz * scale[g, 0, j]
+                m1 += du
+                m2 += du * u
+            m1 *= inv
+            m2 *= inv
+            r = rstd[g, 0, i]
+            for j in range(H):
+                u = xhat[g, i, j]
+                dz = dy[g, i, j] if u * scale[g, 0, j] + bias[g, 0, j] > 0 else np.float32(0.0)
+                dx[g, i, j] = r * (dz * scale[g, 0, j] - m1 - u * m2)
+    return 0
+
+
+_registered: list[bool] = []
+
+
+def _register() -> None:
+    if not _registered:
+        found = {k: v for k, v in ffi_layout().items() if k in _LAYOUT and _LAYOUT[k] != v}
+        if found:
+            raise RuntimeError(f"{__name__}'s offsets in XLA's FFI structs differ from ecjax.host_call's mirrors "
+                               f"at {sorted(found)}")
+        register_cpu_handler(TARGETS["forward"], _forward.address)
+        register_cpu_handler(TARGETS["backward"], _backward.address)
+        _registered.append(True)
+
+
+# ------------------------------------------------------------------------------------------ the function
+def _stats_jnp(x, eps):
+    """flax's statistics (``nn.LayerNorm``, ``use_fast_variance``): ``(x̂, 1/σ [..., 1])``."""
+    mean = jnp.mean(x, -1, keepdims=True)
+    var = jnp.maximum(jnp.mean(x * x, -1, keepdims=True) - mean * mean, 0.0)
+    r = jax.lax.rsqrt(var + eps)
+    return (x - mean) * r, r
+
+
+def _forward_jnp(x, scale, bias, eps):
+    xhat, r = _stats_jnp(x, eps)
+    return jax.nn.relu(xhat * scale + bias), xhat, r[..., 0]
+
+
+def _backward_jnp(dy, xhat, r, scale, bias):
+    dz = jnp.where(xhat * scale + bias > 0, dy, 0.0)
+    du = dz * scale
+    dx = r[..., None] * (du - jnp.mean(du, -1, keepdims=True) - xhat * jnp.mean(du * xhat, -1, keepdims=True))
+    rows = tuple(range(dy.ndim - 1))
+    return dx, jnp.sum(dz * xhat, rows), jnp.sum(dz, rows)
+
+
+def _forward_cpu(x, scale, bias):
+    _register()
+    S = jax.ShapeDtypeStruct
+    return jax.ffi.ffi_call(TARGETS["forward"], (S(x.shape, x.dtype), S(x.shape, x.dtype), S(x.shape[:-1], x.dtype)),
+                            vmap_method="broadcast_all")(x, scale, bias)
+
+
+def _backward_cpu(dy, xhat, r, scale, bias):
+    _register()
+    S = jax.ShapeDtypeStruct
+    shapes = (S(dy.shape, dy.dtype), S(scale.shape, scale.dtype), S(bias.shape, bias.dtype))
+    return jax.ffi.ffi_call(TARGETS["backward"], shapes, vmap_method="broadcast_all")(dy, xhat, r, scale, bias)
+
+
+def _kernels_apply(x, scale, bias, eps) -> bool:
+    # what the kernels compute: float32 and flax's ε
+    return x.dtype == scale.dtype == bias.dtype == jnp.float32 and eps == 1e-6
+
+
+def _fwd(x, scale, bias, eps):
+    if _kernels_apply(x, scale, bias, eps):
+        y, xhat, r = jax.lax.platform_dependent(x, scale, bias, cpu=lambda *a: _forward_cpu(*a),
+                                                default=lambda *a: _forward_jnp(*a, eps))
+    else:
+        y, xhat, r = _forward_jnp(x, scale, bias, eps)
+    return y, (xhat, r, scale, bias)
+
+
+def _bwd(eps, res, dy):
+    xhat, r, scale, bias = res
+    if _kernels_apply(xhat, scale, bias, eps):
+        return tuple(jax.lax.platform_dependent(dy, xhat, r, scale, bias, cpu=_backward_cpu, default=_backward_jnp))
+    return _backward_jnp(dy, xhat, r, scale, bias)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def _layer_norm_relu(x, scale, bias, eps):
+    return _fwd(x, scale, bias, eps)[0]
+
+
+_layer_norm_relu.defvjp(_fwd, lambda eps, res, dy: _bwd(eps, res, dy))
+
+
+def layer_norm_relu(x: jax.Array, scale: jax.Array, bias: jax.Array, eps: float = 1e-6) -> jax.Array:
+    """``relu(LayerNorm(x))`` over the last axis, flax's ``nn.relu(nn.LayerNorm(epsilon=eps)(x))`` with that
+    module's ``scale`` and ``bias``, to float32 rounding; differentiable (its own backward pass).
+
+    Args:
+      x: ``[..., H]``, any leading axes (rows).
+      scale, bias: ``[H]``.
+
+    Returns ``[..., H]``.  On the CPU, in float32 with ε = 1e-6 (flax's default), each pass is one kernel
+    (see the module); under ``vmap`` the batch axes lead each kernel's buffers.
+    """
+    H = x.shape[-1]
+    if scale.shape != (H,) or bias.shape != (H,):
+        raise ValueError(f"layer_norm_relu: scale and bias must be [{H}] (x's last axis); got {scale.shape} and "
+                         f"{bias.shape}")
+    return _layer_norm_relu(x.reshape(-1, H), scale, bias, float(eps)).reshape(x.shape)
