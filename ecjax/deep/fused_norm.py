@@ -73,14 +73,15 @@ def _answered_metadata(frame):
 
 
 @numba.njit(inline="always")
-def _buffer(frame, items, i, groups_of):
+def _buffer(frame, items, i, rows):
     """The ``i``-th argument (``items`` = _ARGS) or result (_RETS) as float32 ``[G, R, H]``: ``H`` its last axis,
-    ``R`` its second last (1 for ``groups_of=1``, a per-group parameter), ``G`` the product of the rest."""
+    ``R`` its second last (with ``rows``; else 1: one vector per group, a parameter), ``G`` the product of the
+    rest (the batch axes ``vmap`` put in front)."""
     buf = _word(_word(frame + items) + 8 * i)
     rank = _word(buf + _RANK)
     dims = numba.carray(_pointer(_word(buf + _DIMS)), (rank,), np.int64)
     H = dims[rank - 1]
-    R = dims[rank - 2] if groups_of == 2 and rank >= 2 else 1
+    R = dims[rank - 2] if rows and rank >= 2 else 1
     size = 1
     for k in range(rank):
         size *= dims[k]
@@ -93,8 +94,8 @@ def _forward(frame):
     ``1/σ [G, R]``."""
     if _answered_metadata(frame):
         return 0
-    x, scale, bias = _buffer(frame, _ARGS, 0, 2), _buffer(frame, _ARGS, 1, 1), _buffer(frame, _ARGS, 2, 1)
-    y, xhat, rstd = _buffer(frame, _RETS, 0, 2), _buffer(frame, _RETS, 1, 2), _buffer(frame, _RETS, 2, 1)
+    x, scale, bias = _buffer(frame, _ARGS, 0, True), _buffer(frame, _ARGS, 1, False), _buffer(frame, _ARGS, 2, False)
+    y, xhat, rstd = _buffer(frame, _RETS, 0, True), _buffer(frame, _RETS, 1, True), _buffer(frame, _RETS, 2, False)
     G, R, H = x.shape
     inv = np.float32(1.0) / np.float32(H)
     for g in range(G):
@@ -124,9 +125,9 @@ def _backward(frame):
     ``∂scale, ∂bias [G, H]``."""
     if _answered_metadata(frame):
         return 0
-    dy, xhat, rstd = _buffer(frame, _ARGS, 0, 2), _buffer(frame, _ARGS, 1, 2), _buffer(frame, _ARGS, 2, 1)
-    scale, bias = _buffer(frame, _ARGS, 3, 1), _buffer(frame, _ARGS, 4, 1)
-    dx, dscale, dbias = _buffer(frame, _RETS, 0, 2), _buffer(frame, _RETS, 1, 1), _buffer(frame, _RETS, 2, 1)
+    dy, xhat, rstd = _buffer(frame, _ARGS, 0, True), _buffer(frame, _ARGS, 1, True), _buffer(frame, _ARGS, 2, False)
+    scale, bias = _buffer(frame, _ARGS, 3, False), _buffer(frame, _ARGS, 4, False)
+    dx, dscale, dbias = _buffer(frame, _RETS, 0, True), _buffer(frame, _RETS, 1, False), _buffer(frame, _RETS, 2, False)
     G, R, H = dy.shape
     inv = np.float32(1.0) / np.float32(H)
     for g in range(G):
@@ -210,8 +211,8 @@ def _kernels_apply(x, scale, bias, eps) -> bool:
 
 def _fwd(x, scale, bias, eps):
     if _kernels_apply(x, scale, bias, eps):
-        y, xhat, r = jax.lax.platform_dependent(x, scale, bias, cpu=lambda *a: _forward_cpu(*a),
-                                                default=lambda *a: _forward_jnp(*a, eps))
+        y, xhat, r = jax.lax.platform_dependent(x, scale, bias, cpu=_forward_cpu,
+                                                default=functools.partial(_forward_jnp, eps=eps))
     else:
         y, xhat, r = _forward_jnp(x, scale, bias, eps)
     return y, (xhat, r, scale, bias)
@@ -229,7 +230,7 @@ def _layer_norm_relu(x, scale, bias, eps):
     return _fwd(x, scale, bias, eps)[0]
 
 
-_layer_norm_relu.defvjp(_fwd, lambda eps, res, dy: _bwd(eps, res, dy))
+_layer_norm_relu.defvjp(_fwd, _bwd)
 
 
 def layer_norm_relu(x: jax.Array, scale: jax.Array, bias: jax.Array, eps: float = 1e-6) -> jax.Array:
