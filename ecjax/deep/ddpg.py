@@ -286,7 +286,8 @@ class JoinDense(nn.Module):
 
 
 class _Affine(nn.Module):
-    """The parameters of ``nn.LayerNorm`` (``scale`` ones, ``bias`` zeros), for :func:`join_layer_norm`."""
+    """The parameters of ``nn.LayerNorm`` (``scale`` ones, ``bias`` zeros), for :func:`join_layer_norm` and
+    :func:`ecjax.deep.fused_norm.layer_norm_relu`."""
 
     @nn.compact
     def __call__(self, features: int):
