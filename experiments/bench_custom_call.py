@@ -60,17 +60,8 @@ def kernels() -> dict:
     """``{name: PyCapsule}`` of the typed-FFI handlers (Numba ``cfunc``), registered once per process."""
     import numba as nb
     from numba import types
-    from numba.extending import intrinsic
 
-    @intrinsic
-    def ptr(typingctx, addr):  # int64 -> void*: Numba has no cast of its own
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
-        return types.voidptr(types.int64), codegen
-
-    @nb.njit(inline="always")
-    def word(addr):
-        return nb.carray(ptr(addr), (1,), np.int64)[0]
+    from ecjax.deep.norm_kernels import pointer as ptr, word
 
     @nb.njit(inline="always")
     def buffer3(buf):

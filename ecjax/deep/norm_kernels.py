@@ -31,29 +31,31 @@ _FASTMATH = {"reassoc", "contract"}
 
 
 @intrinsic
-def _pointer(typingctx, addr):
-    """An int64 address as a ``void*`` (Numba has no cast of its own)."""
+def pointer(typingctx, addr):
+    """An int64 address as a ``void*`` in Numba code (Numba has no cast of its own); also what
+    ``experiments/bench_custom_call.py``'s kernels read XLA's buffers with."""
     def codegen(context, builder, signature, args):
         return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
     return types.voidptr(types.int64), codegen
 
 
 @numba.njit(inline="always")
-def _word(addr):
-    return numba.carray(_pointer(addr), (1,), np.int64)[0]
+def word(addr):
+    """The int64 at ``addr``."""
+    return numba.carray(pointer(addr), (1,), np.int64)[0]
 
 
 @numba.njit(inline="always")
 def _answered_metadata(frame):
     """XLA first calls a handler with a metadata extension, asking which FFI version it was built for."""
-    ext = _word(frame + _FRAME_EXT)
+    ext = word(frame + _FRAME_EXT)
     if ext == 0:
         return False
-    if numba.carray(_pointer(ext + _EXT_TYPE), (1,), np.int32)[0] == _METADATA_EXTENSION:
-        meta = _word(ext + _EXT_METADATA)
-        numba.carray(_pointer(meta + _META_MAJOR), (1,), np.int32)[0] = FFI_MAJOR
-        numba.carray(_pointer(meta + _META_MINOR), (1,), np.int32)[0] = FFI_MINOR
-        numba.carray(_pointer(meta + _META_TRAITS), (1,), np.uint32)[0] = 0
+    if numba.carray(pointer(ext + _EXT_TYPE), (1,), np.int32)[0] == _METADATA_EXTENSION:
+        meta = word(ext + _EXT_METADATA)
+        numba.carray(pointer(meta + _META_MAJOR), (1,), np.int32)[0] = FFI_MAJOR
+        numba.carray(pointer(meta + _META_MINOR), (1,), np.int32)[0] = FFI_MINOR
+        numba.carray(pointer(meta + _META_TRAITS), (1,), np.uint32)[0] = 0
     return True
 
 
@@ -62,15 +64,15 @@ def _buffer(frame, items, i, rows):
     """The ``i``-th argument (``items`` = _ARGS) or result (_RETS) as float32 ``[G, R, H]``: ``H`` its last axis,
     ``R`` its second last (with ``rows``; else 1: one vector per group, a parameter), ``G`` the product of the
     rest (the batch axes ``vmap`` put in front)."""
-    buf = _word(_word(frame + items) + 8 * i)
-    rank = _word(buf + _RANK)
-    dims = numba.carray(_pointer(_word(buf + _DIMS)), (rank,), np.int64)
+    buf = word(word(frame + items) + 8 * i)
+    rank = word(buf + _RANK)
+    dims = numba.carray(pointer(word(buf + _DIMS)), (rank,), np.int64)
     H = dims[rank - 1]
     R = dims[rank - 2] if rows and rank >= 2 else 1
     size = 1
     for k in range(rank):
         size *= dims[k]
-    return numba.carray(_pointer(_word(buf + _DATA)), (size // (R * H), R, H), np.float32)
+    return numba.carray(pointer(word(buf + _DATA)), (size // (R * H), R, H), np.float32)
 
 
 @numba.cfunc(types.int64(types.int64), nopython=True, fastmath=_FASTMATH, cache=True)
