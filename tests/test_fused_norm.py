@@ -90,10 +90,13 @@ def test_nan_inputs_come_out_as_nan_as_from_flax():
         np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
 
 
-def test_parameters_of_another_width_are_refused():
+def test_parameters_of_another_width_are_refused_and_no_rows_give_no_rows():
     x, scale, bias, _ = _inputs((8, 64))
     with pytest.raises(ValueError, match=r"scale and bias must be \[64\]"):
         layer_norm_relu(x, scale[:32], bias)
+    empty = jnp.zeros((0, 64), jnp.float32)  # the kernels read at least one row
+    y, g = _value_and_grads(layer_norm_relu, empty, scale, bias, empty)
+    assert y.shape == (0, 64) and not np.asarray(g[1]).any()
 
 
 @pytest.mark.parametrize("layer_norm", [True, False])

@@ -69,8 +69,8 @@ def _backward_cpu(dy, xhat, r, scale, bias):
 
 
 def _kernels_apply(x, scale, bias, eps) -> bool:
-    # what the kernels compute: float32 and flax's ε
-    return x.dtype == scale.dtype == bias.dtype == jnp.float32 and eps == 1e-6
+    # what the kernels compute: float32 and flax's ε, on at least one row
+    return x.dtype == scale.dtype == bias.dtype == jnp.float32 and eps == 1e-6 and x.size > 0
 
 
 def _fwd(x, scale, bias, eps):
