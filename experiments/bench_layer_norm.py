@@ -6,7 +6,8 @@ over agents (per-agent weights and data, as the sweeps run them) at 1, 10 and 10
 (DDPG's batch) and 640 (Expected's 10 draws per transition).  The norms:
 
 * ``none``: no norm (the shared setting's layer);
-* ``flax``: ``flax.linen.LayerNorm`` (what ``ddpg.Actor`` / ``ddpg.Critic`` use; E[x²] − E[x]², ε = 1e-6);
+* ``flax``: ``flax.linen.LayerNorm`` (what ``ddpg.Actor`` / ``ddpg.Critic`` used until 5df3702; E[x²] − E[x]²,
+  ε = 1e-6);
 * ``custom_vjp``: the same function with a hand-written backward (two row reductions, one pass), to see
   whether autodiff's backward is what costs;
 * ``fused``: ``ecjax.deep.fused_norm.layer_norm_relu``, what ``ddpg.Actor`` / ``ddpg.Critic`` use now: the norm

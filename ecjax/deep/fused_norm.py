@@ -3,9 +3,9 @@
 XLA:CPU (jaxlib 0.10.2) compiles flax's ``nn.LayerNorm`` followed by a ReLU into separate kernels between the
 layer's matmuls: the two row reductions, the normalisation, and in the backward pass four more reductions and
 their elementwise work.  At the learners' sizes (64 units, 64 rows, 1-100 agents) each kernel costs about as much
-as a matmul, and a 64-wide layer with the norm ran at 0.35-0.70 of its speed without (forward, backward and an
-SGD step; ``experiments/bench_layer_norm.py``).  Here the forward pass (the statistics, the normalisation, scale,
-bias and ReLU) is one loop per row, and the backward pass (the ReLU mask, ``∂x``, ``∂scale``, ``∂bias``) another,
+as a matmul, and a 64-wide layer with the norm ran at 0.33-0.57 of its speed without (forward, backward and an
+SGD step; ``experiments/bench_layer_norm.py``; 0.84-0.85 with these kernels).  Here the forward pass (the
+statistics, the normalisation, scale, bias and ReLU) is one loop per row, and the backward pass (the ReLU mask, ``∂x``, ``∂scale``, ``∂bias``) another,
 both Numba ``cfunc`` handlers (:mod:`ecjax.deep.norm_kernels`, imported at the first CPU trace) called through XLA's
 typed FFI (``jax.ffi.ffi_call``).
 
@@ -27,16 +27,12 @@ TARGETS = {"forward": "ecjax_layer_norm_relu_fwd", "backward": "ecjax_layer_norm
 
 
 # ------------------------------------------------------------------------------------------ the function
-def _stats_jnp(x, eps):
-    """flax's statistics (``nn.LayerNorm``, ``use_fast_variance``): ``(x̂, 1/σ [..., 1])``."""
+def _forward_jnp(x, scale, bias, eps):
+    """flax's statistics (``nn.LayerNorm``, ``use_fast_variance``), then scale, bias and ReLU: ``(y, x̂, 1/σ)``."""
     mean = jnp.mean(x, -1, keepdims=True)
     var = jnp.maximum(jnp.mean(x * x, -1, keepdims=True) - mean * mean, 0.0)
     r = jax.lax.rsqrt(var + eps)
-    return (x - mean) * r, r
-
-
-def _forward_jnp(x, scale, bias, eps):
-    xhat, r = _stats_jnp(x, eps)
+    xhat = (x - mean) * r
     return jax.nn.relu(xhat * scale + bias), xhat, r[..., 0]
 
 
