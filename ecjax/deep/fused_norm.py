@@ -6,8 +6,8 @@ their elementwise work.  At the learners' sizes (64 units, 64 rows, 1-100 agents
 as a matmul, and a 64-wide layer with the norm ran at 0.33-0.57 of its speed without (forward, backward and an
 SGD step; ``experiments/bench_layer_norm.py``; 0.84-0.85 with these kernels).  Here the forward pass (the
 statistics, the normalisation, scale, bias and ReLU) is one loop per row, and the backward pass (the ReLU mask,
-``∂x``, ``∂scale``, ``∂bias``) another, both Numba ``cfunc`` handlers (:mod:`ecjax.deep.norm_kernels`, imported at the
-first CPU trace) called through XLA's typed FFI (``jax.ffi.ffi_call``).
+``∂x``, ``∂scale``, ``∂bias``) another, both Numba ``cfunc`` handlers (:mod:`ecjax.deep.norm_kernels`, imported
+at the first CPU trace) called through XLA's typed FFI (``jax.ffi.ffi_call``).
 
 :func:`layer_norm_relu` computes flax's layer norm (variance E[x²] − E[x]², clipped at 0, ε inside the square
 root) to float32 rounding: the kernels sum in their own order, so the bits differ from ``nn.LayerNorm``'s in the
