@@ -10,7 +10,7 @@ import flax.linen as nn
 import pytest
 
 from ecjax import criterion as crit, prng
-from ecjax.deep import ddpg, replay
+from ecjax.deep import ddpg, fused_norm, replay
 from ecjax.envs import control
 from ecjax.sweeps import grid, sweep
 
@@ -205,7 +205,10 @@ def test_the_draws_noise_is_generated_once_not_once_per_critic_unit(layer_norm, 
     bodies = {m.group(1): m.group(0) for m in re.finditer(r"^(%[\w.-]+) [^\n]*\{$.*?^\}$", hlo, re.S | re.M)}
     wide = [m.group(2) for m in re.finditer(r"= f(?:32|64)\[([\d,]+)\][^\n]* fusion\([^\n]*calls=(%[\w.-]+)", hlo)
             if np.prod([int(x) for x in m.group(1).split(",")]) >= cfg.d2 * cfg.batch_size * cfg.hidden[-1]]
-    assert wide  # the draws' activations are fused kernels
+    if layer_norm:  # in float32 on the CPU the norm's draws are one FFI kernel, into which nothing is fused
+        assert fused_norm.TARGETS["draws"] in hlo
+    else:
+        assert wide  # the draws' activations are fused kernels
     assert not [c for c in wide if "shift-left(" in bodies[c]], "a Threefry inside a kernel over the draws' units"
     # ... from the key alone: made once as the perturbed actions, the generator ran in one loop with the actor's
     # output broadcast over the draws, 6x slower per number than alone (Expected's update alone 2.07x plain

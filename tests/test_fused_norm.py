@@ -1,5 +1,6 @@
 """The fused relu(LayerNorm(x)) of σ-DDPG's paper setting (ecjax.deep.fused_norm): flax's function, its gradients,
-one kernel each way on the CPU, and each row's result independent of the batch it is computed in."""
+one kernel each way on the CPU, and each row's result independent of the batch it is computed in; and Expected's
+noise draws through the critic's normalised last layer as one kernel."""
 
 import flax.linen as nn
 import jax
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from ecjax.deep import ddpg
-from ecjax.deep.fused_norm import TARGETS, layer_norm_relu
+from ecjax.deep.fused_norm import TARGETS, draws_cpu, layer_norm_relu
 
 
 def _flax(x, scale, bias):
@@ -127,3 +128,54 @@ def test_ddpg_networks_normalise_with_it_and_keep_flax_layer_norms_parameters(la
     for net, params, args in ((actor, p, (obs,)), (critic, cp, (obs, jnp.zeros((64, 2), jnp.float32)))):
         hlo = jax.jit(net.apply).lower(params, *args).compile().as_text()
         assert hlo.count(TARGETS["forward"]) == (2 if layer_norm else 0), type(net).__name__
+
+
+def _draws_inputs(B, H, D, d, seed=0):
+    k = jax.random.split(jax.random.key(seed), 7)
+    f32 = lambda x: x.astype(jnp.float32)
+    return (f32(2.0 * jax.random.normal(k[0], (B, H)) + 0.3), f32(jax.random.normal(k[1], (d, H))),
+            f32(jax.random.uniform(k[2], (D, B, d), minval=-1.0, maxval=1.0)),
+            f32(1.0 + 0.5 * jax.random.normal(k[3], (H,))), f32(0.5 * jax.random.normal(k[4], (H,))),
+            f32(jax.random.normal(k[5], (H,))), jnp.float32(0.25))
+
+
+def _draws_flax(u, k_a, a, scale, beta, w, b0):
+    """Q of each draw, relu(LayerNorm(u + a @ k_a)) @ w + b0, through flax's norm, and ∂Q/∂a by autodiff."""
+    q = lambda a: _flax(u + a @ k_a, scale, beta) @ w + b0
+    return q(a), jax.grad(lambda a: jnp.sum(q(a)))(a)
+
+
+@pytest.mark.parametrize("B,H,D,d", [(64, 64, 10, 1), (64, 64, 10, 6), (5, 16, 1, 3)])
+def test_the_draws_kernel_is_the_critics_last_layer_through_flax_layer_norm(B, H, D, d):
+    # Expected σ-DDPG's D noise draws per state through the critic's join layer, its norm and the output layer:
+    # Q and the action gradient in one kernel (ddpg.draws_q's one-pass sums), against flax's layers and autodiff.
+    args = _draws_inputs(B, H, D, d)
+    program = jax.jit(draws_cpu)
+    (q, dq), (q_ref, dq_ref) = program(*args), jax.jit(_draws_flax)(*args)
+    assert q.shape == (D, B) and dq.shape == (D, B, d) and q.dtype == dq.dtype == jnp.float32
+    np.testing.assert_allclose(q, q_ref, rtol=1e-5, atol=1e-5 * float(jnp.abs(q_ref).max()))
+    np.testing.assert_allclose(dq, dq_ref, rtol=1e-4, atol=1e-5 * float(jnp.abs(dq_ref).max()))
+    hlo = program.lower(*args).compile().as_text()
+    assert TARGETS["draws"] in hlo and hlo.count("fusion(") == 0, "the draws in more than the kernel"
+
+
+def test_the_draws_kernel_gives_an_agent_the_same_bits_alone_and_in_a_batch():
+    args = _draws_inputs(16, 64, 4, 2, seed=3)
+    batch = [jnp.stack([x + 0.1 * i * jnp.ones_like(x) for i in range(3)]) for x in args]  # each agent its own
+    q, dq = jax.jit(jax.vmap(draws_cpu))(*batch)
+    nested = jax.jit(jax.vmap(jax.vmap(draws_cpu)))(*(x[None] for x in batch))
+    for i in range(3):
+        alone = jax.jit(draws_cpu)(*(x[i] for x in batch))
+        for got in ((q[i], dq[i]), (nested[0][0, i], nested[1][0, i])):
+            for a, b in zip(got, alone):
+                np.testing.assert_array_equal(a, b)
+
+
+def test_nan_in_a_state_comes_out_of_the_draws_kernel_as_nan_in_that_state_only():
+    u, *rest = _draws_inputs(8, 64, 5, 2)
+    u = u.at[3, 7].set(jnp.nan)
+    (q, dq), (q_ref, dq_ref) = jax.jit(draws_cpu)(u, *rest), jax.jit(_draws_flax)(u, *rest)
+    np.testing.assert_array_equal(np.isnan(q), np.isnan(q_ref))
+    np.testing.assert_array_equal(np.isnan(dq), np.isnan(dq_ref))
+    q = np.asarray(q)
+    assert np.isnan(q[:, 3]).all() and not np.isnan(np.delete(q, 3, axis=1)).any()

@@ -41,7 +41,7 @@ from flax import struct
 from ecjax import _checks, prng
 from ecjax import criterion as crit
 from ecjax._numerics import computed_once
-from ecjax.deep import health, replay
+from ecjax.deep import fused_norm, health, replay
 from ecjax.deep.fused_norm import layer_norm_relu
 from ecjax.sweeps import agents, fields, metrics, progress
 from ecjax.envs import control
@@ -333,6 +333,16 @@ def _draws_reference(eps, u, k_a, a, norm, w, b0):
 
 
 def _draws_parts(eps, u, k_a, a, norm, w, b0):
+    """Q of the D draws ``[D, B]`` and its action gradient ``[D, B, d]``: with a norm, in float32 on the CPU,
+    one kernel (:func:`ecjax.deep.fused_norm.draws_cpu`); else :func:`_draws_parts_jnp`."""
+    if norm is not None and fused_norm.kernels_apply(u, k_a, a, *norm, w, b0, eps=eps):
+        return jax.lax.platform_dependent(u, k_a, a, *norm, w, b0, cpu=fused_norm.draws_cpu,
+                                          default=lambda u, k_a, a, s, b, w, b0: _draws_parts_jnp(
+                                              eps, u, k_a, a, (s, b), w, b0))
+    return _draws_parts_jnp(eps, u, k_a, a, norm, w, b0)
+
+
+def _draws_parts_jnp(eps, u, k_a, a, norm, w, b0):
     """Q of the D draws and its action gradient, each from one pass over the draws' ``[B, D, H]`` activations.
 
     Only each unit's ReLU mask M enters: with ``t = u_c + a @ k_c`` (u and the kernel rows centred: the norm's

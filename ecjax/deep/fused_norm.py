@@ -1,4 +1,5 @@
-"""``relu(LayerNorm(x))`` as one kernel each way on the CPU: the paper setting's normalised hidden layers.
+"""``relu(LayerNorm(x))`` as one kernel each way on the CPU: the paper setting's normalised hidden layers (and
+Expected's noise draws through the last of them).
 
 XLA:CPU (jaxlib 0.10.2) compiles flax's ``nn.LayerNorm`` followed by a ReLU into separate kernels between the
 layer's matmuls: the two row reductions, the normalisation, and in the backward pass four more reductions and
@@ -13,6 +14,11 @@ at the first CPU trace) called through XLA's typed FFI (``jax.ffi.ffi_call``).
 root) to float32 rounding: the kernels sum in their own order, so the bits differ from ``nn.LayerNorm``'s in the
 last places; each row's result depends on that row and its parameters alone, never on the batch it came in.  Off
 the CPU, or for other dtypes than float32, the same function runs as ``jax.numpy`` code.
+
+:func:`draws_cpu` is a third kernel: Expected σ-DDPG's D noise draws per state through the critic's normalised
+last hidden layer and its output (:func:`ecjax.deep.ddpg.draws_q`: Q and ∂Q/∂a from the norm's closed-form
+statistics and the ReLU mask), one loop per draw where ``jax.numpy`` took a dozen kernels over the draws'
+``[D, B, H]`` activations and two batched products one or d + 1 columns wide.
 """
 
 from __future__ import annotations
@@ -23,7 +29,8 @@ import jax
 import jax.numpy as jnp
 
 # the FFI targets' names (ecjax.deep.norm_kernels registers its handlers under them)
-TARGETS = {"forward": "ecjax_layer_norm_relu_fwd", "backward": "ecjax_layer_norm_relu_bwd"}
+TARGETS = {"forward": "ecjax_layer_norm_relu_fwd", "backward": "ecjax_layer_norm_relu_bwd",
+           "draws": "ecjax_layer_norm_draws_q"}
 
 
 # ------------------------------------------------------------------------------------------ the function
@@ -64,13 +71,23 @@ def _backward_cpu(dy, xhat, r, scale, bias):
     return jax.ffi.ffi_call(TARGETS["backward"], shapes, vmap_method="broadcast_all")(dy, xhat, r, scale, bias)
 
 
-def _kernels_apply(x, scale, bias, eps) -> bool:
-    # what the kernels compute: float32 and flax's ε, on at least one row
-    return x.dtype == scale.dtype == bias.dtype == jnp.float32 and eps == 1e-6 and x.size > 0
+def kernels_apply(*arrays: jax.Array, eps: float) -> bool:
+    """Whether the kernels compute this call: float32 ``arrays``, flax's ε = 1e-6, none of them empty."""
+    return all(x.dtype == jnp.float32 and x.size > 0 for x in arrays) and eps == 1e-6
+
+
+def draws_cpu(u, k_a, a, scale, beta, w, b0):
+    """The CPU kernel of :func:`ecjax.deep.ddpg.draws_q` with a layer norm (its ``_draws_parts``, ε = 1e-6):
+    ``u [B, H]``, ``k_a [d, H]``, ``a [D, B, d]``, ``scale, beta, w [H]``, ``b0 []`` (float32) to Q of each draw
+    ``[D, B]`` and its action gradient ``[D, B, d]``, in one loop over the draws' ``[D, B, H]`` activations."""
+    _register()
+    S = jax.ShapeDtypeStruct
+    return jax.ffi.ffi_call(TARGETS["draws"], (S(a.shape[:-1], a.dtype), S(a.shape, a.dtype)),
+                            vmap_method="broadcast_all")(u, k_a, a, scale, beta, w, b0.reshape(1))
 
 
 def _fwd(x, scale, bias, eps):
-    if _kernels_apply(x, scale, bias, eps):
+    if kernels_apply(x, scale, bias, eps=eps):
         y, xhat, r = jax.lax.platform_dependent(x, scale, bias, cpu=_forward_cpu,
                                                 default=functools.partial(_forward_jnp, eps=eps))
     else:
@@ -80,7 +97,7 @@ def _fwd(x, scale, bias, eps):
 
 def _bwd(eps, res, dy):
     xhat, r, scale, bias = res
-    if _kernels_apply(xhat, scale, bias, eps):
+    if kernels_apply(xhat, scale, bias, eps=eps):
         return tuple(jax.lax.platform_dependent(dy, xhat, r, scale, bias, cpu=_backward_cpu, default=_backward_jnp))
     return _backward_jnp(dy, xhat, r, scale, bias)
 

@@ -141,11 +141,97 @@ def _backward(frame):
     return 0
 
 
+@numba.cfunc(types.int64(types.int64), nopython=True, fastmath=_FASTMATH, cache=True)
+def _draws(frame):
+    """Expected's D draws through the critic's normalised last hidden layer (:func:`ecjax.deep.ddpg.draws_q`'s
+    one-pass sums, there written in ``jax.numpy``).  Args ``u [G, B, H]``, ``k_a [G, d, H]``, ``a [G, D, B, d]``,
+    ``scale, beta, w [G, H]``, ``b0 [G, 1]``; results ``q [G, D, B]``, ``∂q/∂a [G, D, B, d]``."""
+    if _answered_metadata(frame):
+        return 0
+    u, k_a, a = _buffer(frame, _ARGS, 0, True), _buffer(frame, _ARGS, 1, True), _buffer(frame, _ARGS, 2, True)
+    scale, beta, w = _buffer(frame, _ARGS, 3, False), _buffer(frame, _ARGS, 4, False), _buffer(frame, _ARGS, 5, False)
+    b0, q, dq = _buffer(frame, _ARGS, 6, False), _buffer(frame, _RETS, 0, True), _buffer(frame, _RETS, 1, True)
+    G, B, H = u.shape
+    d, D = k_a.shape[1], q.shape[1]
+    inv, zero, one = np.float32(1.0) / np.float32(H), np.float32(0.0), np.float32(1.0)
+    # per agent: the kernel's action rows centred (k), times w·scale (kw), their Gram matrix / H; per state: u
+    # centred, its variance and cross terms with k; per draw: t, the ReLU mask m
+    k, kw, gram = np.empty((d, H), np.float32), np.empty((d, H), np.float32), np.empty((d, d), np.float32)
+    ws, wb, uc = np.empty(H, np.float32), np.empty(H, np.float32), np.empty(H, np.float32)
+    t, m = np.empty(H, np.float32), np.empty(H, np.float32)
+    X, K, aG = np.empty(d, np.float32), np.empty(d, np.float32), np.empty(d, np.float32)
+    for g in range(G):
+        for h in range(H):
+            ws[h] = w[g, 0, h] * scale[g, 0, h]
+            wb[h] = w[g, 0, h] * beta[g, 0, h]
+        for i in range(d):
+            s = zero
+            for h in range(H):
+                s += k_a[g, i, h]
+            mean = s * inv
+            for h in range(H):
+                k[i, h] = k_a[g, i, h] - mean
+                kw[i, h] = ws[h] * k[i, h]
+        for i in range(d):
+            for j in range(d):
+                s = zero
+                for h in range(H):
+                    s += k[i, h] * k[j, h]
+                gram[i, j] = s * inv
+        for b in range(B):
+            s = zero
+            for h in range(H):
+                s += u[g, b, h]
+            mean = s * inv
+            vu = zero
+            for h in range(H):
+                uc[h] = u[g, b, h] - mean
+                vu += uc[h] * uc[h]
+            vu *= inv
+            for i in range(d):
+                s = zero
+                for h in range(H):
+                    s += uc[h] * k[i, h]
+                X[i] = s * inv
+            for n in range(D):
+                row = g * D + n
+                var = vu
+                for i in range(d):
+                    s = zero
+                    for j in range(d):
+                        s += a[row, b, j] * gram[j, i]
+                    aG[i] = s
+                    var += np.float32(2.0) * a[row, b, i] * X[i] + a[row, b, i] * s
+                r = one / np.sqrt((zero if var < 0 else var) + np.float32(1e-6))  # NaN stays NaN
+                for h in range(H):
+                    t[h] = uc[h]
+                for i in range(d):
+                    ai = a[row, b, i]
+                    for h in range(H):
+                        t[h] += ai * k[i, h]
+                p, c = zero, zero
+                for h in range(H):
+                    m[h] = one if t[h] * r * scale[g, 0, h] + beta[g, 0, h] > 0 else zero
+                    p += m[h] * ws[h] * uc[h]
+                    c += m[h] * wb[h]
+                for i in range(d):
+                    s = zero
+                    for h in range(H):
+                        s += m[h] * kw[i, h]
+                    K[i] = s
+                    p += a[row, b, i] * s
+                q[g, n, b] = r * p + c + b0[g, 0, 0]
+                f = p * r * r * r * (one if var > 0 else zero)  # a product: NaN in var stays NaN in ∂q/∂a
+                for i in range(d):
+                    dq[row, b, i] = r * K[i] - f * (X[i] + aG[i])
+    return 0
+
+
 _registered: list[bool] = []
 
 
 def register() -> None:
-    """Registers both handlers as CPU FFI targets (once per process), after checking the offsets they read."""
+    """Registers the handlers as CPU FFI targets (once per process), after checking the offsets they read."""
     if not _registered:
         found = {k: v for k, v in ffi_layout().items() if k in _LAYOUT and _LAYOUT[k] != v}
         if found:
@@ -153,4 +239,5 @@ def register() -> None:
                                f"at {sorted(found)}")
         register_cpu_handler(TARGETS["forward"], _forward.address)
         register_cpu_handler(TARGETS["backward"], _backward.address)
+        register_cpu_handler(TARGETS["draws"], _draws.address)
         _registered.append(True)
