@@ -179,3 +179,13 @@ def test_nan_in_a_state_comes_out_of_the_draws_kernel_as_nan_in_that_state_only(
     np.testing.assert_array_equal(np.isnan(dq), np.isnan(dq_ref))
     q = np.asarray(q)
     assert np.isnan(q[:, 3]).all() and not np.isnan(np.delete(q, 3, axis=1)).any()
+
+
+def test_the_draws_kernel_refuses_buffers_of_other_shapes_before_reading_them():
+    u, k_a, a, scale, beta, w, b0 = _draws_inputs(8, 64, 5, 2)
+    with pytest.raises(ValueError, match=r"k_a \(3, 64\) \(want \(2, 64\)\)"):
+        draws_cpu(u, jnp.zeros((3, 64), jnp.float32), a, scale, beta, w, b0)
+    with pytest.raises(ValueError, match=r"a \(5, 7, 2\) \(want \(5, 8, 2\)\), w \(32,\)"):
+        draws_cpu(u, k_a, a[:, :7], scale, beta, w[:32], b0)
+    with pytest.raises(ValueError, match=r"u must be \[B, H\] and a \[D, B, d\]"):
+        draws_cpu(u, k_a, a[0], scale, beta, w, b0)

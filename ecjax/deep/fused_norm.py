@@ -80,6 +80,14 @@ def draws_cpu(u, k_a, a, scale, beta, w, b0):
     """The CPU kernel of :func:`ecjax.deep.ddpg.draws_q` with a layer norm (its ``_draws_parts``, ε = 1e-6):
     ``u [B, H]``, ``k_a [d, H]``, ``a [D, B, d]``, ``scale, beta, w [H]``, ``b0 []`` (float32) to Q of each draw
     ``[D, B]`` and its action gradient ``[D, B, d]``, in one loop over the draws' ``[D, B, H]`` activations."""
+    if u.ndim != 2 or a.ndim != 3:
+        raise ValueError(f"draws_cpu: u must be [B, H] and a [D, B, d]; got {u.shape} and {a.shape}")
+    (B, H), (D, _, d) = u.shape, a.shape
+    want = {"k_a": (d, H), "a": (D, B, d), "scale": (H,), "beta": (H,), "w": (H,), "b0": ()}
+    got = {"k_a": k_a.shape, "a": a.shape, "scale": scale.shape, "beta": beta.shape, "w": w.shape, "b0": b0.shape}
+    wrong = [f"{k} {got[k]} (want {want[k]})" for k in want if got[k] != want[k]]
+    if wrong:  # the kernel reads every buffer by these shapes
+        raise ValueError(f"draws_cpu: for u {u.shape} and a {a.shape}: " + ", ".join(wrong))
     _register()
     S = jax.ShapeDtypeStruct
     return jax.ffi.ffi_call(TARGETS["draws"], (S(a.shape[:-1], a.dtype), S(a.shape, a.dtype)),
