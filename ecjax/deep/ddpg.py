@@ -336,9 +336,10 @@ def _draws_parts(eps, u, k_a, a, norm, w, b0):
     """Q of the D draws ``[D, B]`` and its action gradient ``[D, B, d]``: with a norm, in float32 on the CPU,
     one kernel (:func:`ecjax.deep.fused_norm.draws_cpu`); else :func:`_draws_parts_jnp`."""
     if norm is not None and fused_norm.kernels_apply(u, k_a, a, *norm, w, b0, eps=eps):
-        return jax.lax.platform_dependent(u, k_a, a, *norm, w, b0, cpu=fused_norm.draws_cpu,
-                                          default=lambda u, k_a, a, s, b, w, b0: _draws_parts_jnp(
-                                              eps, u, k_a, a, (s, b), w, b0))
+        def sums(u, k_a, a, scale, beta, w, b0):
+            return _draws_parts_jnp(eps, u, k_a, a, (scale, beta), w, b0)
+
+        return jax.lax.platform_dependent(u, k_a, a, *norm, w, b0, cpu=fused_norm.draws_cpu, default=sums)
     return _draws_parts_jnp(eps, u, k_a, a, norm, w, b0)
 
 

@@ -77,7 +77,7 @@ def kernels_apply(*arrays: jax.Array, eps: float) -> bool:
 
 
 def draws_cpu(u, k_a, a, scale, beta, w, b0):
-    """The CPU kernel of :func:`ecjax.deep.ddpg.draws_q` with a layer norm (its ``_draws_parts``, ε = 1e-6):
+    """The CPU kernel of :func:`ecjax.deep.ddpg.draws_q`'s one-pass sums with a layer norm (ε = 1e-6):
     ``u [B, H]``, ``k_a [d, H]``, ``a [D, B, d]``, ``scale, beta, w [H]``, ``b0 []`` (float32) to Q of each draw
     ``[D, B]`` and its action gradient ``[D, B, d]``, in one loop over the draws' ``[D, B, H]`` activations."""
     if u.ndim != 2 or a.ndim != 3:

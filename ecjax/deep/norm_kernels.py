@@ -1,7 +1,7 @@
 """The Numba handlers of :mod:`ecjax.deep.fused_norm`: ``relu(LayerNorm(x))`` forward and its backward pass, each one
-loop per row, called from XLA through its typed FFI on the CPU.  Imported (and compiled, or loaded from Numba's
-cache) when a program with the fused norm is first traced for the CPU, so that importing the learners does not
-import Numba.
+loop per row, and Expected's noise draws through the critic's last norm, one loop per draw; called from XLA through
+its typed FFI on the CPU.  Imported (and compiled, or loaded from Numba's cache) when a program with the fused norm
+is first traced for the CPU, so that importing the learners does not import Numba.
 """
 
 from __future__ import annotations
