@@ -153,17 +153,17 @@ def test_the_critic_is_dense_and_layer_norm_of_the_concatenated_action(hidden, d
                                   zip(leaves, jax.random.split(k[1], len(leaves)))])
     obs = 3.0 * jax.random.normal(k[2], (64, 5), jnp.float32)
     two_axes = ((2, 5, 64, d),) if hidden == (64, 64) else ()  # draws_q flattens leading draw axes
+    # Q, d/dparams (the critic loss) and d/daction (the actor's gradient), compiled as the learners run them, in
+    # one program per network and shape
+    q_and_grads = lambda m: jax.jit(lambda p, a: (m.apply(p, obs, a),
+                                                  jax.grad(lambda p, a: m.apply(p, obs, a).sum(), (0, 1))(p, a)))
     for shape in ((64, d), (10, 64, d)) + two_axes:
         act = jax.random.uniform(k[3], shape, jnp.float32, minval=-1.0, maxval=1.0)
-        # compiled, as the learners run them (and one program each instead of hundreds of eager ops)
-        q, q_ref = jax.jit(net.apply)(p, obs, act), jax.jit(ref.apply)(p, obs, act)
+        (q, g), (q_ref, g_ref) = q_and_grads(net)(p, act), q_and_grads(ref)(p, act)
         assert q.shape == shape[:-1]
         np.testing.assert_allclose(q, q_ref, rtol=2e-5, atol=2e-5 * float(jnp.abs(q_ref).max()))
-        for argnum in (0, 1):  # d/dparams (the critic loss), d/daction (the actor's gradient)
-            g = jax.jit(jax.grad(lambda p, a: net.apply(p, obs, a).sum(), argnum))(p, act)
-            g_ref = jax.jit(jax.grad(lambda p, a: ref.apply(p, obs, a).sum(), argnum))(p, act)
-            for x, y in zip(jax.tree.leaves(g), jax.tree.leaves(g_ref)):
-                np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-4 * float(jnp.abs(y).max()))
+        for x, y in zip(jax.tree.leaves(g), jax.tree.leaves(g_ref)):
+            np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-4 * float(jnp.abs(y).max()))
 
 
 @pytest.mark.parametrize("layer_norm", [True, False])
