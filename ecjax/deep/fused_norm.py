@@ -86,7 +86,9 @@ def draws_cpu(u, k_a, a, scale, beta, w, b0):
     want = {"k_a": (d, H), "a": (D, B, d), "scale": (H,), "beta": (H,), "w": (H,), "b0": ()}
     got = {"k_a": k_a.shape, "a": a.shape, "scale": scale.shape, "beta": beta.shape, "w": w.shape, "b0": b0.shape}
     wrong = [f"{k} {got[k]} (want {want[k]})" for k in want if got[k] != want[k]]
-    if wrong:  # the kernel reads every buffer by these shapes
+    args = {"u": u, "k_a": k_a, "a": a, "scale": scale, "beta": beta, "w": w, "b0": b0}
+    wrong += [f"{k} of dtype {x.dtype} (want float32)" for k, x in args.items() if x.dtype != jnp.float32]
+    if wrong:  # the kernel reads every buffer by these shapes, as float32
         raise ValueError(f"draws_cpu: for u {u.shape} and a {a.shape}: " + ", ".join(wrong))
     _register()
     S = jax.ShapeDtypeStruct
