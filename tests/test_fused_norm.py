@@ -189,5 +189,7 @@ def test_the_draws_kernel_refuses_buffers_of_other_shapes_before_reading_them():
         draws_cpu(u, k_a, a[:, :7], scale, beta, w[:32], b0)
     with pytest.raises(ValueError, match=r"u must be \[B, H\] and a \[D, B, d\]"):
         draws_cpu(u, k_a, a[0], scale, beta, w, b0)
+    with pytest.raises(ValueError, match=r"none of them 0; got \(0, 64\) and \(5, 0, 2\)"):  # it divides by B
+        draws_cpu(u[:0], k_a, a[:, :0], scale, beta, w, b0)
     with pytest.raises(ValueError, match=r"w of dtype float64 \(want float32\)"):
         draws_cpu(u, k_a, a, scale, beta, w.astype(jnp.float64), b0)

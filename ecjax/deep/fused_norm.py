@@ -80,13 +80,12 @@ def draws_cpu(u, k_a, a, scale, beta, w, b0):
     """The CPU kernel of :func:`ecjax.deep.ddpg.draws_q`'s one-pass sums with a layer norm (ε = 1e-6):
     ``u [B, H]``, ``k_a [d, H]``, ``a [D, B, d]``, ``scale, beta, w [H]``, ``b0 []`` (float32) to Q of each draw
     ``[D, B]`` and its action gradient ``[D, B, d]``, in one loop over the draws' ``[D, B, H]`` activations."""
-    if u.ndim != 2 or a.ndim != 3:
-        raise ValueError(f"draws_cpu: u must be [B, H] and a [D, B, d]; got {u.shape} and {a.shape}")
+    if u.ndim != 2 or a.ndim != 3 or 0 in u.shape + a.shape:
+        raise ValueError(f"draws_cpu: u must be [B, H] and a [D, B, d], none of them 0; got {u.shape} and {a.shape}")
     (B, H), (D, _, d) = u.shape, a.shape
-    want = {"k_a": (d, H), "a": (D, B, d), "scale": (H,), "beta": (H,), "w": (H,), "b0": ()}
-    got = {"k_a": k_a.shape, "a": a.shape, "scale": scale.shape, "beta": beta.shape, "w": w.shape, "b0": b0.shape}
-    wrong = [f"{k} {got[k]} (want {want[k]})" for k in want if got[k] != want[k]]
     args = {"u": u, "k_a": k_a, "a": a, "scale": scale, "beta": beta, "w": w, "b0": b0}
+    want = {"k_a": (d, H), "a": (D, B, d), "scale": (H,), "beta": (H,), "w": (H,), "b0": ()}
+    wrong = [f"{k} {args[k].shape} (want {want[k]})" for k in want if args[k].shape != want[k]]
     wrong += [f"{k} of dtype {x.dtype} (want float32)" for k, x in args.items() if x.dtype != jnp.float32]
     if wrong:  # the kernel reads every buffer by these shapes, as float32
         raise ValueError(f"draws_cpu: for u {u.shape} and a {a.shape}: " + ", ".join(wrong))
