@@ -1,6 +1,8 @@
 """Test configuration: the exact engine is checked in float64."""
 
+import atexit
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -15,8 +17,11 @@ jax.config.update("jax_enable_x64", True)
 # The experiment scripts (and their shared _timing module) are imported by name, as they import each other.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 # Many tests compile the same program more than once (an agent alone at its sweep's width, a rerun of
-# a row): a compilation cache for this test session only (a fresh folder) compiles each once.
-jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="ecjax-test-xla-cache-"))
+# a row): a compilation cache for this test session only (a fresh folder, removed when the process ends: each
+# session and xdist worker makes its own, 10-20 MB) compiles each once.
+_XLA_CACHE = tempfile.mkdtemp(prefix="ecjax-test-xla-cache-")
+atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
+jax.config.update("jax_compilation_cache_dir", _XLA_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 # The suite runs on one CPU device (tests that need several start their own processes): JAX's backend is
