@@ -104,6 +104,26 @@ def time_agents(algo, agents, steps: int, out: dict, repeats: int = 2) -> dict:
     return out
 
 
+def prepared(setup, loop, keys) -> tuple:
+    """``(vmap(loop), states)``, ``states = jit(vmap(setup))(keys)`` computed now: a part timed alone (an env's
+    stepping, an update) whose initial state (a learner's ``init``, a replay buffer's random fill) is made once,
+    outside the timed program, so that its time is the loop's alone."""
+    return jax.vmap(loop), jax.block_until_ready(jax.jit(jax.vmap(setup))(keys))
+
+
+def read_only_buffer_scan(step, ts, n: int, size_at):
+    """``ts`` after ``ts = step(ts, i)`` for ``i < n``, with ``ts.buffer`` held fixed (its ``size`` set to
+    ``size_at(i)`` at each step): the buffer is not in the loop's carry, so XLA neither copies it into the loop
+    nor writes it back, as the learner's loop does not (an update only reads its buffer)."""
+    buf = ts.buffer
+
+    def body(carry, i):
+        return step(carry.replace(buffer=buf.replace(size=size_at(i))), i).replace(buffer=None), None
+
+    carry, _ = jax.lax.scan(body, ts.replace(buffer=None), jnp.arange(n))
+    return carry
+
+
 def random_rows(example, key, rows: int, int_high: int = 2):
     """``rows`` random transitions shaped like a replay buffer's ``data`` (leaves ``[capacity, ...]``): floats
     uniform in [-1, 1], booleans true 5% of the time, integers uniform in ``[0, int_high)``.  What an update alone

@@ -42,7 +42,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from _timing import fastest, random_rows, timed, timed_rounds, worker_record
+from _timing import fastest, prepared, random_rows, read_only_buffer_scan, timed, timed_rounds, worker_record
 
 from ecjax import prng
 from ecjax.deep import ddpg, replay
@@ -73,47 +73,55 @@ def parts(cfg, n: int, repeats: int, names=PARTS) -> dict[str, float]:
 
 
 def part_programs(cfg, n: int, names=PARTS) -> dict[str, tuple]:
-    """``{name: (fn, keys)}`` for the env stepping alone and the network updates alone, each as the learner
+    """``{name: (fn, states)}`` for the env stepping alone and the network updates alone, each as the learner
     runs it: its random numbers (``prng.fast``, as ``train`` wraps its key), and its ``update`` (a batch
     sampled from the buffer, the critic target, the critic and actor gradients, Adam, the soft targets) on a
     buffer of random transitions that grows as the run's does, so that no batch is loop-invariant and each
-    update samples among as many rows as the run's update at that step."""
+    update samples among as many rows as the run's update at that step.  Each part's initial state (``init``,
+    the buffer's fill) is made here, once per agent (``_timing.prepared``): the timed program is the part's
+    loop alone."""
     T = cfg.num_steps
     keys = jax.random.split(jax.random.key(0), n)
+    rows = min(T * cfg.num_envs, cfg.buffer_size)
+    unit, burst = cfg.train_every * cfg.num_envs, cfg.updates_per_train
 
-    def env_only(key):
+    def env_setup(key):
         key = prng.fast(key)
         ts = ddpg.init(cfg, key)
+        return ts.env_state, ts.t_episode, ts.reset_pool, key
 
+    def env_only(state):
         def body(c, k):
             st, t = c
             a = jax.random.uniform(k, (cfg.num_envs, cfg.action_size), jnp.float32, -1.0, 1.0)
-            st, t, *_ = ddpg.step_envs(cfg, st, t, a)
-            return (st, t), st.reward.sum()
+            st, t, terminated, truncated = ddpg.step_envs(cfg, st, t, a)
+            # an ended episode restarts from the pool's state, as the learner's do (a fallen pendulum's
+            # physics, stepped on, ran to NaN)
+            done = terminated | truncated
+            st = jax.tree.map(lambda p, x: jnp.where(done.reshape(done.shape + (1,) * (x.ndim - 1)), p, x), pool, st)
+            return (st, jnp.where(done, 0, t)), st.reward.sum()
 
-        (st, _), r = jax.lax.scan(body, (ts.env_state, ts.t_episode), jax.random.split(key, T))
+        st, t, pool, key = state
+        (st, _), r = jax.lax.scan(body, (st, t), jax.random.split(key, T))
         # The final state joins the output: InvertedPendulum's reward is a constant 1, and XLA would
         # otherwise drop the physics from the loop as dead code.
         return r.sum() + st.obs.sum()
 
-    def update_only(key):
+    def update_setup(key):
         k_fill, key = jax.random.split(prng.fast(key))
         ts = ddpg.init(cfg, key)
-        rows = min(T * cfg.num_envs, cfg.buffer_size)
-        ts = ts.replace(buffer=replay.add(ts.buffer, random_rows(ts.buffer.data, k_fill, rows)))
-        unit, burst = cfg.train_every * cfg.num_envs, cfg.updates_per_train
+        return ts.replace(buffer=replay.add(ts.buffer, random_rows(ts.buffer.data, k_fill, rows))), key
 
-        def body(ts, i):
-            # the run's buffer holds learning_starts + (u + 1) · unit transitions at the bursts of its u-th unit
-            size = jnp.minimum(cfg.learning_starts + (i // burst + 1) * unit, rows)
-            ts = ts.replace(buffer=ts.buffer.replace(size=size))
-            return ddpg.update(cfg, ts, jax.random.fold_in(key, i))[0], None
-
-        ts, _ = jax.lax.scan(body, ts, jnp.arange((T - cfg.learning_starts) // unit * burst))
+    def update_only(state):
+        ts, key = state
+        # the run's buffer holds learning_starts + (u + 1) · unit transitions at the bursts of its u-th unit
+        size_at = lambda i: jnp.minimum(cfg.learning_starts + (i // burst + 1) * unit, rows)
+        ts = read_only_buffer_scan(lambda ts, i: ddpg.update(cfg, ts, jax.random.fold_in(key, i))[0], ts,
+                                   (T - cfg.learning_starts) // unit * burst, size_at)
         return jax.tree.leaves(ts.actor)[0].sum()
 
-    fns = {"env": env_only, "update": update_only}
-    return {name: (jax.vmap(fns[name]), keys) for name in names}
+    parts = {"env": (env_setup, env_only), "update": (update_setup, update_only)}
+    return {name: prepared(*parts[name], keys) for name in names}
 
 
 def backend_rates(env: str, repeats: int, n_envs: int = 64, steps: int = 500) -> dict[str, float]:

@@ -29,7 +29,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from _timing import fastest, random_rows, worker_record
+from _timing import fastest, prepared, random_rows, read_only_buffer_scan, worker_record
 
 from ecjax import prng
 from ecjax.deep import ddqn, replay
@@ -63,54 +63,62 @@ def parts(cfg, n: int, repeats: int, names=PARTS) -> dict[str, float]:
 
 
 def part_programs(cfg, n: int, names=PARTS) -> dict[str, tuple]:
-    """``{name: (fn, keys)}`` for the env alone, the acting forward passes alone, the updates alone, each as
+    """``{name: (fn, states)}`` for the env alone, the acting forward passes alone, the updates alone, each as
     the learner runs it: its random numbers (``prng.fast``, as ``train`` wraps its key), and its ``update``
     (a batch sampled from the buffer, the double-Q targets, the gradient step, the target sync) on a buffer
     of random transitions that grows as the run's does, so that no batch is loop-invariant and each update
-    samples as many rows as the run's update at that step."""
+    samples as many rows as the run's update at that step.  Each part's initial state (``init``, the buffer's
+    fill, the forward pass's frames) is made here, once per agent (``_timing.prepared``): the timed program is
+    the part's loop alone."""
     T = cfg.num_steps
     net = ddqn.network(cfg)
     keys = jax.random.split(jax.random.key(0), n)
+    unit = cfg.train_every * cfg.num_envs
+    n_updates = (T - cfg.learning_starts) // unit
+    rows = min(T * cfg.num_envs, cfg.buffer_size)
 
-    def env_only(key):  # the learner's own env step (num_envs envs per agent), random actions
+    def env_setup(key):
         key = prng.fast(key)
-        st = ddqn.init(cfg, net, key).env_state
+        return ddqn.init(cfg, net, key).env_state, key
 
+    def env_only(state):  # the learner's own env step (num_envs envs per agent), random actions
         def body(st, k):
             ka, ks = jax.random.split(k)
             a = jax.random.randint(ka, (cfg.num_envs,), 0, cfg.num_actions)
             obs, st, r, *_ = ddqn.step_envs(cfg, ks, st, a)
             return st, r
 
+        st, key = state
         return jax.lax.scan(body, st, jax.random.split(key, T))[1].sum()
 
-    def forward_only(key):
+    def forward_setup(key):
         key = prng.fast(key)
         ts = ddqn.init(cfg, net, key)
-        obs = jax.random.bernoulli(key, 0.1, (T, 1, *ts.obs.shape[1:])).astype(jnp.float32)
-        return jax.lax.scan(lambda c, o: (c, jnp.argmax(net.apply(ts.params, o), -1)), 0, obs)[1].sum()
+        # 64 random frames, one per step in turn: the frames cost nothing in the loop (the learner's are its env's)
+        return ts.params, jax.random.bernoulli(key, 0.1, (64, 1, *ts.obs.shape[1:])).astype(jnp.float32)
 
-    unit = cfg.train_every * cfg.num_envs
-    n_updates = (T - cfg.learning_starts) // unit
+    def forward_only(state):
+        params, frames = state
+        act = lambda c, i: (c, jnp.argmax(net.apply(params, frames[i % frames.shape[0]]), -1))
+        return jax.lax.scan(act, 0, jnp.arange(T))[1].sum()
 
-    def update_only(key):
+    def update_setup(key):
         k_fill, key = jax.random.split(prng.fast(key))
         ts = ddqn.init(cfg, net, key)
-        rows = min(T * cfg.num_envs, cfg.buffer_size)
         fill = random_rows(ts.buffer.data, k_fill, rows, int_high=cfg.num_actions)
-        ts = ts.replace(buffer=replay.add(ts.buffer, fill))
+        return ts.replace(buffer=replay.add(ts.buffer, fill)), key
 
-        def body(ts, i):
-            t = cfg.learning_starts + (i + 1) * unit
-            # the run's buffer holds t transitions at this update: its batches come from that many rows
-            ts = ts.replace(buffer=ts.buffer.replace(size=jnp.minimum(t, rows)))
-            return ddqn.update(cfg, net, ts, jax.random.fold_in(key, i), t)[0], None
-
-        ts, _ = jax.lax.scan(body, ts, jnp.arange(n_updates))
+    def update_only(state):
+        ts, key = state
+        t_at = lambda i: cfg.learning_starts + (i + 1) * unit
+        # the run's buffer holds t transitions at this update: its batches come from that many rows
+        ts = read_only_buffer_scan(lambda ts, i: ddqn.update(cfg, net, ts, jax.random.fold_in(key, i), t_at(i))[0],
+                                   ts, n_updates, lambda i: jnp.minimum(t_at(i), rows))
         return jax.tree.leaves(ts.params)[0].sum()
 
-    fns = {"env": env_only, "forward": forward_only, "update": update_only}
-    return {name: (jax.vmap(fns[name]), keys) for name in names}
+    parts = {"env": (env_setup, env_only), "forward": (forward_setup, forward_only),
+             "update": (update_setup, update_only)}
+    return {name: prepared(*parts[name], keys) for name in names}
 
 
 def main(argv=None):

@@ -140,3 +140,31 @@ def test_the_update_alone_and_its_ceiling_kernel_are_timed_in_the_same_rounds(mo
     assert len(seen) == 1 and set(seen[0]) == {"update", "ceiling"} and seen[0]["update"] is update
     assert int(seen[0]["ceiling"][-1]) == 7  # as many kernel passes as the program has updates
     assert secs == 2.0 and gflops == case["flops"] * 7 / 0.5 / 1e9
+
+
+@pytest.mark.parametrize("bench", ["bench_ddqn", "bench_ddpg"])
+def test_the_update_alone_is_the_updates_loop_alone_on_a_buffer_made_outside_it(bench):
+    # The init and the buffer's random fill ran inside the timed program: α-DDQN's "update alone" at 10 agents
+    # and 200 updates (the ceiling benchmark's setting) was 1.5x its updates' own time.
+    import importlib
+    import re
+
+    import numpy as np
+
+    from ecjax.deep import ddpg, ddqn
+
+    mod = importlib.import_module(bench)
+    if bench == "bench_ddqn":
+        cfg = ddqn.ddqn_config("CartPole-v1", num_steps=300, eval_every=300, learning_starts=100, buffer_size=256,
+                               batch_size=8, target_period=100)
+    else:
+        cfg = ddpg.ddpg_config("quadratic_bandit", num_steps=300, eval_every=300, learning_starts=64,
+                               buffer_size=256, batch_size=8, max_episode_steps=1)
+    fn, state = mod.part_programs(cfg, 2, ("update",))["update"]
+    ts = state[0]
+    assert int(ts.buffer.size[0]) == 256 and float(np.abs(np.asarray(ts.buffer.data["obs"])).sum()) > 0
+    shape = ",".join(map(str, ts.buffer.data["obs"].shape))
+    hlo = jax.jit(fn).lower(state).compile().as_text()
+    made = {m.group(1) for m in re.finditer(rf"= f32\[{shape}\]\S* ([\w-]+)\(", hlo)}
+    assert made and made <= {"parameter", "get-tuple-element"}, made  # read, never made, copied or written
+    assert np.all(np.isfinite(np.asarray(fn(state))))
