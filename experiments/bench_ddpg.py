@@ -5,9 +5,10 @@ At 1, 10, 100 and 300 agents (one env each, vmapped), for the same number of env
 1. ecjax end to end (``jit(vmap(ddpg.train))``), plain DDPG in the shared setting below;
 2. its parts alone, vmapped the same way: the env stepping with random actions (the learner's own
    env step) and the learner's update (a batch sampled from a buffer of random transitions, critic
-   target, critic and actor gradients, Adam, soft targets; as many as the run takes).  What the
-   end-to-end run spends beyond their sum is the acting (actor, noise, buffer writes, observation
-   statistics, resets) and the bookkeeping;
+   target, critic and actor gradients, Adam, soft targets; as many as the run takes), each timed as its
+   loop alone (its initial state made before).  What the end-to-end run spends beyond their sum is the
+   acting (actor, noise, buffer writes, observation statistics, resets), the initial state and the
+   bookkeeping;
 3. rejax 0.1.3's TD3 set up as DDPG (``bench_ddpg_rejax.py``, in its own virtual environment, given
    with ``--rejax-python``): same env, backend, steps, agents, batch, buffer and warm-up;
 4. ecjax in the paper's setting (layer norm, critic L2, actor 1e-4), DDPG and Expected σ-DDPG

@@ -5,8 +5,9 @@ At 1, 8, 32 and 128 agents (one env each, vmapped by ``sweep``), for the same nu
 1. ecjax end to end (``sweep(ddqn.train, ...)``, Expected α-DDQN, the most expensive target);
 2. its parts alone, vmapped the same way: the env stepping with random actions, the acting
    forward pass, and the learner's update (a batch sampled from a buffer of random transitions,
-   the gradient step, the target sync; as many as the run takes).  What the end-to-end run spends
-   beyond their sum is the buffer writes, the exploration and the bookkeeping;
+   the gradient step, the target sync; as many as the run takes), each timed as its loop alone (its
+   initial state made before).  What the end-to-end run spends beyond their sum is the buffer writes,
+   the exploration, the initial state and the bookkeeping;
 3. rejax 0.1.3's DQN with double Q (``bench_ddqn_rejax.py``, in its own virtual environment,
    given with ``--rejax-python``), with the same game, network, steps and agents.
 
