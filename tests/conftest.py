@@ -16,11 +16,16 @@ from ecjax import host
 jax.config.update("jax_enable_x64", True)
 # The experiment scripts (and their shared _timing module) are imported by name, as they import each other.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-# Many tests compile the same program more than once (an agent alone at its sweep's width, a rerun of
-# a row): a compilation cache for this test session only (a fresh folder, removed when the process ends: each
-# session and xdist worker makes its own, 10-20 MB) compiles each once.
-_XLA_CACHE = tempfile.mkdtemp(prefix="ecjax-test-xla-cache-")
-atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
+# Many tests compile the same program more than once (an agent alone at its sweep's width, a rerun of a row, a
+# family's sweep in two files that xdist gives two workers): one compilation cache for the test session (a fresh
+# folder that the session's first process makes and removes when it ends; its xdist workers inherit it through
+# the environment) compiles each once.  A worker that reads an entry another is still writing gets JAX's warning
+# and compiles the program itself.
+_SHARED_CACHE = "ECJAX_TEST_XLA_CACHE"
+_XLA_CACHE = os.environ.get(_SHARED_CACHE, "")
+if not os.path.isdir(_XLA_CACHE):
+    _XLA_CACHE = os.environ[_SHARED_CACHE] = tempfile.mkdtemp(prefix="ecjax-test-xla-cache-")
+    atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
 jax.config.update("jax_compilation_cache_dir", _XLA_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

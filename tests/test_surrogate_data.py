@@ -38,9 +38,10 @@ ACROBOT = small_ddqn("Acrobot-v1")
 
 
 @jax.jit
-def _explore_many(cfg, key, eps):
-    """``explore`` on 400,000 states whose greedy action is 1 (compiled once for every case)."""
-    return ddqn.explore(cfg, key, jnp.zeros((400_000, 3)).at[:, 1].set(1.0), eps)
+def _explore_many(cfg, key, q, eps):
+    """``explore`` on ``q``'s states (compiled once for every case; q an argument, not a constant that XLA
+    would spend 10 s folding)."""
+    return ddqn.explore(cfg, key, q, eps)
 
 
 @pytest.mark.parametrize("eps, alpha", [(0.7, 0.2), (0.3, 0.3), (1.0, 0.1), (0.6, 0.0), (0.05, 0.2)])
@@ -50,7 +51,8 @@ def test_behaviour_and_executed_action_have_the_two_coin_joint_law(eps, alpha):
     pi0 = np.array([0.5, 0.3, 0.2])
     cfg = ACROBOT.replace(alpha=jnp.float32(alpha), pi0=jnp.asarray(pi0, jnp.float32))
     g, n = 1, 400_000
-    _, b, a_env = _explore_many(cfg, jax.random.key(2), jnp.float32(eps))
+    q = jnp.zeros((n, 3)).at[:, g].set(1.0)  # 400,000 states whose greedy action is g
+    _, b, a_env = _explore_many(cfg, jax.random.key(2), q, jnp.float32(eps))
     joint = np.zeros((3, 3))
     np.add.at(joint, (np.asarray(b), np.asarray(a_env)), 1.0 / n)
     a_eff = min(alpha, eps)
