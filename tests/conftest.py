@@ -43,6 +43,19 @@ def pytest_xdist_auto_num_workers(config):
     return max(1, min(4, host.cpu_cores()))
 
 
+# The files xdist hands out first (addopts: --dist loadfile --no-loadscope-reorder), longest first by their
+# --durations on 2 cores, so that no worker is left with a long file while the other has finished; the rest follow
+# in collection order.  A stale order costs only balance.
+LONGEST_FIRST = ("test_ddpg.py", "test_reproducibility.py", "test_surrogate_data.py", "test_ddqn.py",
+                 "test_sigma_appendix.py", "test_figures.py", "test_examples.py", "test_tabular.py", "test_cli.py",
+                 "test_swept_leaves.py", "test_ddqn_levelled.py", "test_dp_core.py", "test_mujoco_kernels.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's tests keep their order
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)

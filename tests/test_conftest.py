@@ -37,3 +37,10 @@ def test_a_worker_uses_its_sessions_cache_and_leaves_it_to_the_session(tmp_path)
     used, passed_on = _cache_of_a_test_process({**os.environ, CACHE_ENV: str(shared), "TMPDIR": str(tmp_path)})
     assert used == shared and passed_on == str(shared)
     assert (shared / "entry").read_bytes() == b"x" and sorted(p.name for p in tmp_path.iterdir()) == ["session-cache"]
+
+
+def test_the_files_handed_out_first_exist():
+    import conftest
+
+    names = conftest.LONGEST_FIRST
+    assert len(set(names)) == len(names) and all((TESTS / n).is_file() for n in names), names

@@ -120,15 +120,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def spmd(tmp_path_factory):
-    """Runs the families' sweeps on 2 forced host devices and in 2 processes (loopback), concurrently."""
-    out = tmp_path_factory.mktemp("spmd")
+def _spmd_runs(out: Path, families: tuple[str, ...]) -> Path:
+    """Runs ``families``' sweeps on 2 forced host devices and in 2 processes (loopback), concurrently, into
+    ``out / "devices"`` and ``out / "processes"``."""
     env = _env()
     port = _free_port()
-    cmds = {"devices": [str(out / "devices"), "devices", "2"]}
+    names = ",".join(families)
+    cmds = {"devices": [str(out / "devices"), names, "devices", "2"]}
     for pid in (0, 1):
-        cmds[f"process{pid}"] = [str(out / "processes"), "process", str(pid), "2", str(port)]
+        cmds[f"process{pid}"] = [str(out / "processes"), names, "process", str(pid), "2", str(port)]
     procs = {k: subprocess.Popen([sys.executable, str(SPMD), *argv], env=env, stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True) for k, argv in cmds.items()}
     errors = {}
@@ -144,8 +144,25 @@ def spmd(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("fam", FAMILIES)
-def test_two_forced_devices_and_two_processes_give_the_same_bits(fam, spmd):
+# DDPG's runs have a fixture of their own, used by its slow-marked cases (its compile, in three processes).
+FAST = tuple(f for f in FAMILIES if f != "ddpg")
+
+
+@pytest.fixture(scope="module")
+def spmd(tmp_path_factory):
+    """The tabular and DDQN families' sweeps on 2 forced devices and in 2 processes."""
+    return _spmd_runs(tmp_path_factory.mktemp("spmd"), FAST)
+
+
+@pytest.fixture(scope="module")
+def spmd_ddpg(tmp_path_factory):
+    """The DDPG family's sweep on 2 forced devices and in 2 processes."""
+    return _spmd_runs(tmp_path_factory.mktemp("spmd_ddpg"), ("ddpg",))
+
+
+@pytest.mark.parametrize("fam", [f if f != "ddpg" else pytest.param(f, marks=pytest.mark.slow) for f in FAMILIES])
+def test_two_forced_devices_and_two_processes_give_the_same_bits(fam, request):
+    spmd = request.getfixturevalue("spmd_ddpg" if fam == "ddpg" else "spmd")
     runs = {}
     for where in ("devices", "processes"):
         with np.load(spmd / where / f"{fam}.npz") as z:
@@ -153,8 +170,10 @@ def test_two_forced_devices_and_two_processes_give_the_same_bits(fam, spmd):
     # 2 devices of one process and 1 device in each of 2 processes: the same program per device, the same bits
     same(runs["processes"], runs["devices"], f"{fam}: 2 processes against 2 devices")
     info = json.loads((spmd / "processes" / "info.json").read_text())
-    # only process 0 wrote; a sweep left at its default devices spans every process's devices
-    assert info == {"processes": 2, "devices": 2, "local": 1, "resume_chunks": 1, "default_sweep_devices": 2}
+    # only process 0 wrote (the tabular sweep's one resume chunk); a sweep left at its default devices spans
+    # every process's devices
+    chunks = int(fam != "ddpg")
+    assert info == {"processes": 2, "devices": 2, "local": 1, "resume_chunks": chunks, "default_sweep_devices": 2}
     two = json.loads((spmd / "devices" / "info.json").read_text())
     assert two["devices"] == 2 and two["default_sweep_devices"] == 2  # host.use_all_cores(2), then the default
     one = base(fam).metrics
@@ -175,12 +194,13 @@ def test_two_forced_devices_and_two_processes_give_the_same_bits(fam, spmd):
 
 
 @pytest.mark.slow
-def test_four_forced_devices_give_the_bits_of_two(spmd):
-    done = subprocess.run([sys.executable, str(SPMD), str(spmd / "four"), "devices", "4"], env=_env(),
-                          capture_output=True, text=True, timeout=600)
+def test_four_forced_devices_give_the_bits_of_two(spmd, spmd_ddpg, tmp_path):
+    done = subprocess.run([sys.executable, str(SPMD), str(tmp_path), ",".join(FAMILIES), "devices", "4"],
+                          env=_env(), capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     for fam in FAMILIES:
-        with np.load(spmd / "four" / f"{fam}.npz") as four, np.load(spmd / "devices" / f"{fam}.npz") as two:
+        two_devices = (spmd_ddpg if fam == "ddpg" else spmd) / "devices" / f"{fam}.npz"
+        with np.load(tmp_path / f"{fam}.npz") as four, np.load(two_devices) as two:
             same(dict(four), dict(two), f"{fam}: 4 devices against 2")  # 2 agents per device on both
 
 
