@@ -8,6 +8,8 @@ matches, and a mismatch in versions, commit or device is reported.
 
 The tabular learners are bitwise the same in any chunking; the deep ones for the same per-device batch
 width (see ``sweep``), so their sweeps here run 2 agents per device everywhere (``tests/families.py``).
+DDPG's cases that compile its program again (the same seed twice, the stored row's rerun, 2 devices and
+2 processes) run under ``-m slow``; the tabular and DDQN families keep each property in the default suite.
 """
 
 import json
