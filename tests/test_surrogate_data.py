@@ -37,11 +37,8 @@ def test_the_executed_action_is_plain_epsilon_greedy_bitwise():
 ACROBOT = small_ddqn("Acrobot-v1")
 
 
-@jax.jit
-def _explore_many(cfg, key, q, eps):
-    """``explore`` on ``q``'s states (compiled once for every case; q an argument, not a constant that XLA
-    would spend 10 s folding)."""
-    return ddqn.explore(cfg, key, q, eps)
+# compiled once for every case; q an argument, not a constant inside the program (XLA spent 12 s folding it)
+_explore_many = jax.jit(ddqn.explore)
 
 
 @pytest.mark.parametrize("eps, alpha", [(0.7, 0.2), (0.3, 0.3), (1.0, 0.1), (0.6, 0.0), (0.05, 0.2)])
