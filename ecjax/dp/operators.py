@@ -152,7 +152,9 @@ def solve(mdp: FiniteMDP, max_iterations: int = 1000) -> Solution:
     greedily; the current action is kept when it is still greedy (so exact
     ties cannot make the iteration cycle).  It stops when the policy is stable,
     which for a finite MDP happens after finitely many steps, and returns the
-    exact v* (to the precision of the linear solve) with its residual.
+    exact v* (to the precision of the linear solve) with its residual.  Stopped by
+    ``max_iterations`` instead, it returns the last policy evaluated, its value and
+    q, and the residual shows how far they are from optimal.
     """
     check_mdp(mdp)
     _checks.check_positive_int("max_iterations", max_iterations)
@@ -161,8 +163,7 @@ def solve(mdp: FiniteMDP, max_iterations: int = 1000) -> Solution:
     # Relative tolerance on "still greedy": enough to ignore round-off, far below any real gap.
     eps = jnp.finfo(dtype).eps * 64
 
-    def improve(pi_idx, v):
-        q = q_backup(mdp, v)
+    def improve(pi_idx, q):
         best = jnp.max(q, axis=-1)
         tol = eps * (1.0 + jnp.abs(best))
         cur = jnp.take_along_axis(q, pi_idx[:, None], axis=-1)[:, 0]
@@ -172,19 +173,22 @@ def solve(mdp: FiniteMDP, max_iterations: int = 1000) -> Solution:
     def evaluate(pi_idx):
         return policy_evaluation(mdp, jax.nn.one_hot(pi_idx, A, dtype=dtype))
 
+    # The loop body is the one evaluate-and-improve step of the program (none before or after it, which
+    # would each be a copy of the linear solve to compile).  Carried: the policy last evaluated, its
+    # value v and its q = r + γ P v, and its improvement, which is evaluated next unless it is the same policy.
     def cond(c):
-        pi_idx, new_idx, it = c
-        return jnp.logical_and(jnp.any(pi_idx != new_idx), it < max_iterations)
+        evaluated, _, _, improved, it = c
+        return jnp.logical_and(jnp.any(evaluated != improved), it < max_iterations)
 
     def body(c):
-        _, new_idx, it = c
-        return new_idx, improve(new_idx, evaluate(new_idx)), it + 1
+        _, _, _, pi_idx, it = c
+        v = evaluate(pi_idx)
+        q = q_backup(mdp, v)
+        return pi_idx, v, q, improve(pi_idx, q), it + 1
 
-    init_idx = jnp.zeros(S, jnp.int32)
-    first = improve(init_idx, evaluate(init_idx))
-    _, pi_idx, iters = jax.lax.while_loop(cond, body, (init_idx, first, jnp.asarray(1)))
-    v = evaluate(pi_idx)
-    q = q_backup(mdp, v)
+    none = jnp.full(S, -1, jnp.int32)  # no policy evaluated yet: the first step always runs
+    init = (none, jnp.zeros(S, dtype), jnp.zeros((S, A), dtype), jnp.zeros(S, jnp.int32), jnp.asarray(0))
+    pi_idx, v, q, _, iters = jax.lax.while_loop(cond, body, init)
     return Solution(
         v=v,
         q=q,

@@ -393,9 +393,13 @@ def learner_config(cfg: QLearningConfig) -> QLearningConfig:
 
 
 def exact_solution(cfg: QLearningConfig) -> Exact:
-    sol = bm.solve(cfg.mdp)
-    asol = al.alpha_optimal(cfg.mdp, cfg.alpha, cfg.pi0)
-    return Exact(q_star=sol.q, q_mix=asol.q_mix, q_alpha=asol.q_alpha, v_star=sol.v)
+    """M and its surrogate M_α (:func:`ecjax.dp.alpha.alpha_surrogate`) solved in one vmapped policy
+    iteration: one copy of it to compile, and the bits of two separate solves (batch-independent reductions)."""
+    pair = jax.tree.map(lambda m, m_alpha: jnp.stack([m, m_alpha]), cfg.mdp,
+                        al.alpha_surrogate(cfg.mdp, cfg.alpha, cfg.pi0))
+    sol = jax.vmap(bm.solve)(pair)
+    # q_mix = r + γ P v*_α, the ordinary q of the α-optimal mixture (as al.alpha_optimal returns it).
+    return Exact(q_star=sol.q[0], q_mix=bm.q_backup(cfg.mdp, sol.v[1]), q_alpha=sol.q[1], v_star=sol.v[0])
 
 
 def learned_policy(cfg: QLearningConfig, state: AgentState) -> jax.Array:
@@ -414,10 +418,14 @@ def evaluate(cfg: QLearningConfig, exact: Exact, state: AgentState) -> dict[str,
     value = lambda pi: ordered_dot(p0, bm.policy_evaluation(cfg.mdp, pi))
     q_fix = jnp.where(cfg.criterion == crit.STANDARD, exact.q_star, exact.q_mix)
     sup = lambda d: jnp.max(jnp.where(live[:, None], jnp.abs(d), 0.0))
+    # The 2 + B policies are evaluated in one vmapped solve (one copy of it to compile; the bits are those
+    # of three separate solves, the engine's reductions being batch-independent).
+    mixes = jax.vmap(lambda b: al.mixture(pi_hat, cfg.pi0, b))(cfg.betas)
+    values = jax.vmap(value)(jnp.concatenate([pi_hat[None], al.mixture(pi_hat, cfg.pi0, alpha)[None], mixes]))
     return {
-        "v_greedy": value(pi_hat),
-        "v_mix": value(al.mixture(pi_hat, cfg.pi0, alpha)),
-        "v_beta": jax.vmap(lambda b: value(al.mixture(pi_hat, cfg.pi0, b)))(cfg.betas),
+        "v_greedy": values[0],
+        "v_mix": values[1],
+        "v_beta": values[2:],
         "q_err": sup(state.q - q_fix) if fixed else jnp.full((), jnp.nan, alpha.dtype),
         "q_alpha_err": jnp.where((cfg.criterion == crit.SURROGATE) & fixed, sup(state.q_alpha - exact.q_alpha), jnp.nan),
     }
