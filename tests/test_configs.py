@@ -338,6 +338,32 @@ def test_a_brax_task_handle_is_the_task_it_names():
         ddpg.ddpg_config("hopper", backend="physx")
 
 
+@pytest.mark.parametrize("builder, env, kwargs", [
+    (ddqn.ddqn_config, "CartPole-v1", {}), (ddqn.ddqn_config, "Breakout-MinAtar", {"use_minimal_action_set": False}),
+    (ddqn.ddqn_config, "T-Cliff-Walking", {"gamma": 0.9}), (ddpg.ddpg_config, "quadratic_bandit", {"target": (0.1,)}),
+    (ddpg.ddpg_config, "linear_quadratic", {"c": 2.0})])
+def test_two_configs_of_one_named_task_have_one_static_structure_so_jit_reuses_its_program(builder, env, kwargs):
+    # jax.jit keys its traced programs on the static fields, compared with ==: the env object is one of them.
+    # Before, each builder call made a new env object (compared by identity) and a new config retraced train.
+    one, two = (builder(env, env_kwargs=kwargs, alpha=0.2) if builder is ddqn.ddqn_config
+                else builder(env, env_kwargs=kwargs, sigma=0.2) for _ in range(2))
+    assert jax.tree.structure(one) == jax.tree.structure(two) and hash(jax.tree.structure(one)) == hash(
+        jax.tree.structure(two))
+    # other kwargs are another task; a value of another type is another key (1 and True, 1 and 1.0)
+    other = {k: (not v if isinstance(v, bool) else tuple(x / 2 for x in v) if isinstance(v, tuple) else v / 2)
+             for k, v in kwargs.items()} or None
+    if other:
+        assert jax.tree.structure(builder(env, env_kwargs=other)) != jax.tree.structure(one)
+    from ecjax.envs import gym
+
+    assert gym.make("CartPole-v1")[0] is gym.make("CartPole-v1")[0]
+    minimal = lambda v: gym.make("Breakout-MinAtar", use_minimal_action_set=v)[0]
+    assert minimal(True) is minimal(True) and minimal(True) is not minimal(1)
+    cliff = lambda **kw: gym.make("T-Cliff-Walking", **kw)[0]
+    assert cliff(gamma=0.5) is not cliff(gamma=0.25)
+    assert cliff(green_cols=[1]) is not cliff(green_cols=[1])  # a list (not a plain value): made each time
+
+
 # ----------------------------------------------------------------------------------------- presets
 def test_tiny_presets_build_for_every_family_and_refuse_bad_input():
     for fam, cls in (("qlearning", "QLearningConfig"), ("ddqn", "DDQNConfig"), ("ddpg", "DDPGConfig")):

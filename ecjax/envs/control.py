@@ -22,6 +22,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 BRAX = ("inverted_pendulum", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
@@ -67,7 +68,22 @@ def strong(tree: Any) -> Any:
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype) if hasattr(x, "dtype") else x, tree)
 
 
-class QuadraticBandit:
+class _EqualByValue:
+    """Tasks that are equal, and hash alike, when their type and parameters are.  A config holds its task in a
+    static field, which ``jax.jit`` compares with ``==``: two configs of one task then share one traced and
+    compiled program instead of tracing it again."""
+
+    def _params(self) -> tuple:
+        raise NotImplementedError
+
+    def __eq__(self, other: Any) -> bool:
+        return type(other) is type(self) and other._params() == self._params()
+
+    def __hash__(self) -> int:
+        return hash((type(self).__name__, self._params()))
+
+
+class QuadraticBandit(_EqualByValue):
     """One state, episodes of one step: ``r(a) = -Σ_i (a_i - target_i)²``; the optimum is ``a = target``.
 
     Under Gaussian noise σ the expected reward is ``-Σ (μ_i - target_i)² - dσ²`` (clipping aside),
@@ -79,6 +95,9 @@ class QuadraticBandit:
         self.observation_size = 1
         self.action_size = int(self.target.shape[0])
 
+    def _params(self) -> tuple:
+        return tuple(np.asarray(self.target).tolist())
+
     def reset(self, key) -> State:
         return State(obs=jnp.ones(1, jnp.float32), reward=jnp.zeros((), jnp.float32),
                      done=jnp.zeros((), jnp.float32))
@@ -88,7 +107,7 @@ class QuadraticBandit:
         return state.replace(reward=r.astype(jnp.float32), done=jnp.ones((), jnp.float32))
 
 
-class LinearQuadratic:
+class LinearQuadratic(_EqualByValue):
     """A 1-D linear-quadratic regulator: ``x' = x + a``, reward ``-(x² + c a²)``, no termination.
 
     Episodes start at ``x ~ U(-0.5, 0.5)`` and are only ever truncated, so with discount γ the task
@@ -101,6 +120,9 @@ class LinearQuadratic:
         self.c = float(c)
         self.observation_size = 1
         self.action_size = 1
+
+    def _params(self) -> tuple:
+        return (self.c,)
 
     def reset(self, key) -> State:
         x = jax.random.uniform(key, (1,), jnp.float32, minval=-0.5, maxval=0.5)

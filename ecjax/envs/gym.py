@@ -59,9 +59,39 @@ def check_params(name: str, params: Any) -> None:
                 f"with zipped(...)) {field} together with {', '.join(sources)}")
 
 
+_MADE: dict[tuple, tuple[Any, Any]] = {}
+
+
 def make(name: str, **kwargs) -> tuple[Any, Any]:
-    """``(env, params)`` for a supported game (see :data:`NAMES`); ``kwargs`` go to the env's constructor."""
+    """``(env, params)`` for a supported game (see :data:`NAMES`); ``kwargs`` go to the env's constructor.
+
+    Made once per process for a name and kwargs of plain values (numbers, strings, tuples of them): configs of
+    one game then hold the same env object, and ``jax.jit``, which compares a config's static fields with ``==``
+    (gymnax envs compare by identity), reuses the program traced for the first instead of tracing it again.
+    gymnax envs are stateless (their state and params are arguments), so sharing one changes no number.
+    """
     check_name(name)
+    values = [_plain_key(v) for _, v in sorted(kwargs.items())]
+    if any(v is None for v in values):
+        return _make(name, **kwargs)
+    key = (name, *zip(sorted(kwargs), values))
+    if key not in _MADE:
+        _MADE[key] = _make(name, **kwargs)
+    return _MADE[key]
+
+
+def _plain_key(value: Any) -> tuple | None:
+    """A hashable key of a number, string, bool or None, or a tuple of them, with each value's type (so that
+    ``1``, ``1.0`` and ``True`` are three keys); None for anything else (not shared)."""
+    if isinstance(value, tuple):
+        keys = tuple(_plain_key(v) for v in value)
+        return None if any(k is None for k in keys) else ("tuple", keys)
+    if value is None or type(value) in (bool, int, float, str):
+        return type(value).__name__, value
+    return None
+
+
+def _make(name: str, **kwargs) -> tuple[Any, Any]:
     if name in TABULAR:
         from ecjax.envs.cliff import t_cliff_walking
         from ecjax.envs.finite_env import FiniteMDPEnv
