@@ -37,3 +37,23 @@ def test_ddqn_agent_with_an_absurd_learning_rate_is_flagged():
     cfg = small(num_steps=800, eval_every=400, learning_starts=200)
     res = sweep(ddqn.train, cfg, grid(lr=[1e-3, 1e38]), seeds=2)
     _check(res, "lr", np.float32(1e38), np.float32(1e-3), 400)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_all_finite_finds_one_bad_entry_in_any_leaf_of_any_tree_and_under_vmap(bad):
+    import jax
+    import jax.numpy as jnp
+
+    from ecjax.deep import health
+
+    trees = ({"w": jnp.ones((3, 2), jnp.float32), "b": jnp.zeros(2, jnp.float32)},
+             [jnp.full((4,), 3e38, jnp.float32), jnp.arange(3)])   # large but finite; an int leaf
+    assert bool(health.all_finite(*trees)) and bool(health.all_finite()) and bool(health.all_finite({}))
+    floats = trees[:1] + (trees[1][:1],)
+    leaves, treedef = jax.tree.flatten(floats)
+    for i, leaf in enumerate(leaves):  # one bad entry in leaf i
+        spoilt = leaves[:i] + [leaf.at[(0,) * leaf.ndim].set(bad)] + leaves[i + 1:]
+        assert not bool(health.all_finite(*jax.tree.unflatten(treedef, spoilt))), i
+    # vmapped over agents: each agent's own answer
+    stacked = jnp.stack([jnp.ones(5), jnp.ones(5).at[2].set(bad), jnp.ones(5)])
+    np.testing.assert_array_equal(jax.vmap(lambda x: health.all_finite({"x": x}, [x[:2]]))(stacked), [1, 0, 1])
