@@ -21,6 +21,12 @@ def bandit_cfg(**kw):
     return ddpg.ddpg_config("quadratic_bandit", **{**base, **kw})
 
 
+# Jitted: one program each instead of some hundred small ones compiled op by op (a tenth of the file's time).
+init = jax.jit(ddpg.init)
+act = jax.jit(ddpg.act, static_argnames="warmup")
+
+
+@jax.jit
 def filled_state(cfg, key):
     ts = ddpg.init(cfg, key)
     k = jax.random.split(key, 5)
@@ -43,6 +49,7 @@ def test_critic_targets_equal_a_hand_computed_average_for_fixed_noise_draws(nois
     cfg = bandit_cfg(sigma=0.3, gamma=0.9, noise=noise, ou_theta=0.5, ou_dt=0.1)
     ts, data = filled_state(cfg, jax.random.key(0))
     actor_net, critic_net = ddpg.networks(cfg)
+    q_apply = jax.jit(critic_net.apply)
     key = jax.random.key(3)
     s2 = ddpg.normalize(ts.obs_stats, data["next_obs"])
     mu2 = actor_net.apply(ts.actor_target, s2)
@@ -52,14 +59,14 @@ def test_critic_targets_equal_a_hand_computed_average_for_fixed_noise_draws(nois
         n = 0.3 * eps
     else:  # OU, given the stored N_i: n_j = N_i - θ N_i dt + σ √dt ε_j
         n = data["noise"] - 0.5 * data["noise"] * 0.1 + 0.3 * np.sqrt(0.1) * eps
-    q_draws = np.stack([np.asarray(critic_net.apply(ts.critic_target, s2, jnp.clip(mu2 + n[j], -1, 1)))
+    q_draws = np.stack([np.asarray(q_apply(ts.critic_target, s2, jnp.clip(mu2 + n[j], -1, 1)))
                         for j in range(cfg.d1)])
     r, term = np.asarray(data["reward"]), np.asarray(data["terminated"], np.float64)
     expected = r + 0.9 * (1 - term) * q_draws.mean(0)
-    plain = r + 0.9 * (1 - term) * np.asarray(critic_net.apply(ts.critic_target, s2, mu2))
+    plain = r + 0.9 * (1 - term) * np.asarray(q_apply(ts.critic_target, s2, mu2))
     batch = {k: v for k, v in data.items()}
     for c, want in ((crit.EXPECTED, expected), (crit.STANDARD, plain), (crit.SURROGATE, plain)):
-        got = ddpg.critic_targets(cfg.replace(criterion=jnp.asarray(c)), ts, batch, key)
+        got = jax.jit(ddpg.critic_targets)(cfg.replace(criterion=jnp.asarray(c)), ts, batch, key)
         np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-6)
     assert np.abs(expected - plain).max() > 1e-4
 
@@ -92,9 +99,9 @@ def test_surrogate_buffer_holds_mu_while_the_env_received_mu_plus_noise():
     # The quadratic bandit's reward reveals the executed action: r = -Σ(a_env - target)².
     for c in ("standard", "surrogate"):
         cfg = bandit_cfg(sigma=0.3, criterion=c, num_envs=16, num_steps=1_600, eval_every=800, learning_starts=160)
-        ts = ddpg.init(cfg, jax.random.key(0))
+        ts = init(cfg, jax.random.key(0))
         for i in range(3):
-            ts, _ = ddpg.act(cfg, ts, jax.random.key(10 + i))
+            ts, _ = act(cfg, ts, jax.random.key(10 + i))
         d = jax.tree.map(np.asarray, ts.buffer.data)
         n = int(ts.buffer.size)
         a, noise, r = d["action"][:n], d["noise"][:n], d["reward"][:n]
@@ -110,8 +117,8 @@ def test_surrogate_buffer_holds_mu_while_the_env_received_mu_plus_noise():
     # random_warmup: before learning starts the chosen actions are uniform on the box, not μ(s)
     cfg = bandit_cfg(sigma=0.3, criterion="surrogate", num_envs=16, num_steps=1_600, eval_every=800,
                      learning_starts=160, random_warmup=True)
-    ts = ddpg.init(cfg, jax.random.key(0))
-    ts, _ = ddpg.act(cfg, ts, jax.random.key(1), warmup=True)
+    ts = init(cfg, jax.random.key(0))
+    ts, _ = act(cfg, ts, jax.random.key(1), warmup=True)
     a = np.asarray(ts.buffer.data["action"][: int(ts.buffer.size)])
     assert a.std(0).min() > 0.3 and np.abs(a).max() <= 1.0
 
@@ -443,7 +450,7 @@ def test_ou_draws_are_conditioned_on_the_noise_each_state_was_acted_with():
         np.testing.assert_allclose(draws.mean(0), 0.95 * np.asarray(given), atol=5 * sd / np.sqrt(D))
         np.testing.assert_allclose(draws.std(0), sd, rtol=0.1)
     # The actor's objective averages Q over exactly those draws
-    ts = ddpg.init(cfg, jax.random.key(3))
+    ts = init(cfg, jax.random.key(3))
     actor_net, critic_net = ddpg.networks(cfg)
     key = jax.random.key(5)
     n = ddpg.actor_noise(cfg, batch, key)
@@ -463,7 +470,7 @@ def test_ou_transitions_store_the_previous_noise_zero_at_an_episode_start():
                            batch_size=32, max_episode_steps=5, eval_steps=5, eval_envs=1, noise="ou", sigma=0.3,
                            ou_dt=0.5)
     run = jax.jit(lambda ts, keys: jax.lax.scan(lambda ts, k: (ddpg.act(cfg, ts, k)[0], None), ts, keys)[0])
-    ts = run(ddpg.init(cfg, jax.random.key(0)), jax.random.split(jax.random.key(1), 12))
+    ts = run(init(cfg, jax.random.key(0)), jax.random.split(jax.random.key(1), 12))
     d = jax.tree.map(np.asarray, ts.buffer.data)
     n, prev = d["noise"][:12, 0], d["prev_noise"][:12, 0]
     first = np.arange(12) % 5 == 0
@@ -471,7 +478,7 @@ def test_ou_transitions_store_the_previous_noise_zero_at_an_episode_start():
     np.testing.assert_array_equal(prev[~first], n[np.flatnonzero(~first) - 1])
     assert np.abs(n).min() > 0
     # Gaussian noise stores no previous noise
-    assert "prev_noise" not in ddpg.init(bandit_cfg(), jax.random.key(0)).buffer.data
+    assert "prev_noise" not in jax.eval_shape(ddpg.init, bandit_cfg(), jax.random.key(0)).buffer.data
 
 
 @pytest.mark.slow

@@ -35,6 +35,12 @@ def fixed_batch(cfg, key, n=16):
     }
 
 
+# Jitted (the network is static): one program each instead of some dozens of small ones compiled op by op.
+td_targets = jax.jit(ddqn.td_targets, static_argnums=1)
+init = jax.jit(ddqn.init, static_argnums=1)
+act = jax.jit(ddqn.act, static_argnums=1)
+
+
 def test_each_target_equals_a_hand_computation_on_a_fixed_batch():
     pi0 = np.array([0.8, 0.2])  # a non-uniform π0, so "mean over actions" would be wrong
     cfg = small(alpha=0.3, pi0=pi0, gamma=0.9)
@@ -54,11 +60,11 @@ def test_each_target_equals_a_hand_computation_on_a_fixed_batch():
         crit.SURROGATE: r + 0.9 * (1 - term) * double_q,
     }
     for c, want in hand.items():
-        got = ddqn.td_targets(cfg.replace(criterion=jnp.asarray(c)), net, params, target, batch)
+        got = td_targets(cfg.replace(criterion=jnp.asarray(c)), net, params, target, batch)
         np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-6)
     # target_alpha="current": the ε stored with each transition replaces α
     eps = np.asarray(batch["eps"])
-    got = ddqn.td_targets(cfg.replace(criterion=jnp.asarray(1), target_alpha="current"), net, params, target, batch)
+    got = td_targets(cfg.replace(criterion=jnp.asarray(1), target_alpha="current"), net, params, target, batch)
     np.testing.assert_allclose(np.asarray(got), r + 0.9 * (1 - term) * ((1 - eps) * double_q + eps * v_pi0),
                                rtol=1e-5, atol=1e-6)
     # the loss: mean Huber of q(s, a; θ) - y, no gradient through y
@@ -78,9 +84,9 @@ def test_surrogate_buffer_holds_a_chosen_while_the_env_executed_a_env():
         cfg = ddqn.ddqn_config("T-Cliff-Walking", alpha=1.0, criterion=c, num_envs=64, learning_starts=64 * 4,
                                eval_every=64 * 4, num_steps=64 * 4, buffer_size=1_000)
         net = ddqn.network(cfg)
-        ts = ddqn.init(cfg, net, jax.random.key(0))
+        ts = init(cfg, net, jax.random.key(0))
         for i in range(4):
-            ts, _ = ddqn.act(cfg, net, ts, jax.random.key(10 + i), 0)
+            ts, _ = act(cfg, net, ts, jax.random.key(10 + i), 0)
         d = jax.tree.map(np.asarray, ts.buffer.data)
         n = int(ts.buffer.size)
         s, s2, a = d["obs"][:n].argmax(-1), d["next_obs"][:n].argmax(-1), d["action"][:n]
