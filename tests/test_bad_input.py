@@ -216,6 +216,7 @@ SCRIPTS = [
     ("bench_paper_table", ["--tasks", "hoper"], "--tasks"),
     ("bench_compile", ["--agents", "0"], "--agents"),
     ("bench_compile", ["--baseline", "/nonexistent/checkout"], "--baseline"),
+    ("bench_compile", ["--record", "../compile"], "--record"),
     ("bench_paper_table", ["--variants", "devices/ffi", "devices/ffi"], "--variants"),
     ("bench_paper_table", ["--variants", "cluster/ffi"], "--variants"),
     ("bench_paper_table", ["--env-side", "--variants", "processes/ffi"], "--env-side"),
