@@ -177,35 +177,36 @@ def measure_sigma_tradeoff(cfg: SigmaTradeoffConfig, key: jax.Array) -> dict[str
     live = (~cmdp.terminal).astype(dtype)
     gamma = cmdp.gamma
 
-    v_star = bm.solve(sg.sigma_surrogate(cmdp, actions, 0.0, cfg.num_nodes)).v
+    # M_0 and M_σ solved in one vmapped policy iteration (one copy of it to compile; the bits of two solves).
     msig = sg.sigma_surrogate(cmdp, actions, sigma, cfg.num_nodes)
-    sol = bm.solve(msig)
-    v_sigma, q_sigma = sol.v, sol.q
-    mu_star = actions[jnp.argmax(sol.pi, axis=-1)]
+    pair = jax.tree.map(lambda m0, m: jnp.stack([m0, m]), sg.sigma_surrogate(cmdp, actions, 0.0, cfg.num_nodes), msig)
+    sols = jax.vmap(bm.solve)(pair)
+    v_star, v_sigma, q_sigma, pi_sigma = sols.v[0], sols.v[1], sols.q[1], sols.pi[1]
+    mu_star = actions[jnp.argmax(pi_sigma, axis=-1)]
     gap = lambda u: _gap(cfg, msig, q_sigma, v_sigma, mu_star, u)
 
     # Random perturbations of size δ.
     signs = jax.random.rademacher(key, (cfg.num_random, S), dtype=dtype) * live
-    gaps_rand, v_rand, b_rand = jax.vmap(gap)(signs)
+    gaps_rand, v_rand, _ = jax.vmap(gap)(signs)
 
     # Adversarial search: the threshold family and the random draws, then single-state flips.
     thresholds = jnp.concatenate([jnp.sort(v_sigma), jnp.array([jnp.inf], dtype)])
     family = jnp.where(v_sigma[None, :] < thresholds[:, None], 1.0, -1.0).astype(dtype) * live
     candidates = jnp.concatenate([family, signs], axis=0)
-    gaps_c, _, b_c = jax.vmap(gap)(candidates)
+    gaps_c, v_c, b_c = jax.vmap(gap)(candidates)
     excess = jnp.max(gaps_c[:, None] - b_c, axis=0)
     i_best = jnp.argmax(gaps_c)
 
     def flip(carry, s):
-        u, g, ex = carry
+        u, g, v, b, ex = carry
         u_try = u.at[s].multiply(-1.0)
-        g_try, _, b_try = gap(u_try)
-        better = g_try > g
-        return (jnp.where(better, u_try, u), jnp.where(better, g_try, g), jnp.maximum(ex, g_try - b_try)), None
+        g_try, v_try, b_try = gap(u_try)
+        pick = lambda new, old: jnp.where(g_try > g, new, old)
+        return (pick(u_try, u), pick(g_try, g), pick(v_try, v), pick(b_try, b), jnp.maximum(ex, g_try - b_try)), None
 
     order = jnp.tile(jnp.arange(S), cfg.flip_passes)
-    (u_worst, gap_worst, excess), _ = jax.lax.scan(flip, (candidates[i_best], gaps_c[i_best], excess), order)
-    _, v_worst, b_worst = gap(u_worst)
+    start_search = (candidates[i_best], gaps_c[i_best], v_c[i_best], b_c[i_best], excess)
+    (_, gap_worst, v_worst, b_worst, excess), _ = jax.lax.scan(flip, start_search, order)
 
     bias_proved = bounds.sigma_bias_bound(cfg.L_r, cfg.L_p, cfg.r_max, gamma, sigma)
     bias_printed = bounds.sigma_bias_bound(cfg.L_r, cfg.L_p, cfg.r_max, gamma, sigma, as_printed=True)

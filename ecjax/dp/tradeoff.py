@@ -92,10 +92,11 @@ def measure_tradeoff(cfg: TradeoffConfig, key: jax.Array) -> dict[str, jax.Array
     start = jnp.argmax(mdp.p0)
     live = (~mdp.terminal).astype(mdp.r.dtype)
 
-    v_star = bm.solve(mdp).v
+    # M and M_α solved in one vmapped policy iteration (one copy of it to compile; the bits of two solves).
+    sols = jax.vmap(bm.solve)(jax.tree.map(lambda m, m_alpha: jnp.stack([m, m_alpha]), mdp,
+                                           al.alpha_surrogate(mdp, alpha, cfg.pi0)))
+    v_star, v_alpha, pi_alpha = sols.v[0], sols.v[1], sols.pi[1]
     L = bounds.lipschitz(mdp, cfg.pi0, v_star)
-    sol = al.alpha_optimal(mdp, alpha, cfg.pi0)
-    v_alpha = sol.v
 
     # Random perturbations of size δ.
     signs = jax.random.rademacher(key, (cfg.num_random, S), dtype=mdp.r.dtype) * live
@@ -106,24 +107,23 @@ def measure_tradeoff(cfg: TradeoffConfig, key: jax.Array) -> dict[str, jax.Array
     thresholds = jnp.concatenate([jnp.sort(v_alpha), jnp.array([jnp.inf], v_alpha.dtype)])
     family = jnp.where(v_alpha[None, :] < thresholds[:, None], 1.0, -1.0).astype(mdp.r.dtype) * live
     candidates = jnp.concatenate([family, signs], axis=0)
-    gaps_c, _ = jax.vmap(lambda u: _gap(cfg, v_alpha, u))(candidates)
-    u_best = candidates[jnp.argmax(gaps_c)]
+    gaps_c, v_mix_c = jax.vmap(lambda u: _gap(cfg, v_alpha, u))(candidates)
+    i_best = jnp.argmax(gaps_c)
 
     def flip(carry, s):
-        u, g = carry
+        u, g, v = carry
         u_try = u.at[s].multiply(-1.0)
-        g_try, _ = _gap(cfg, v_alpha, u_try)
-        better = g_try > g
-        return (jnp.where(better, u_try, u), jnp.where(better, g_try, g)), None
+        g_try, v_try = _gap(cfg, v_alpha, u_try)
+        pick = lambda new, old: jnp.where(g_try > g, new, old)
+        return (pick(u_try, u), pick(g_try, g), pick(v_try, v)), None
 
     order = jnp.tile(jnp.arange(S), cfg.flip_passes)
-    (u_worst, gap_worst), _ = jax.lax.scan(flip, (u_best, jnp.max(gaps_c)), order)
-    _, v_mix_worst = _gap(cfg, v_alpha, u_worst)
+    (_, gap_worst, v_mix_worst), _ = jax.lax.scan(flip, (candidates[i_best], gaps_c[i_best], v_mix_c[i_best]), order)
 
     # Improvement: acting with π^β(π*_α, π0) for β in [0, α] (β(s) = k α(s) / (K-1) for a map).
     fractions = jnp.linspace(0.0, 1.0, cfg.num_beta, dtype=mdp.r.dtype)
     betas = alpha * fractions if jnp.ndim(alpha) == 0 else fractions[:, None] * alpha[None, :]
-    v_beta = jax.vmap(lambda b: al.mixture_value(mdp, sol.pi, b, cfg.pi0))(betas)
+    v_beta = jax.vmap(lambda b: al.mixture_value(mdp, pi_alpha, b, cfg.pi0))(betas)
 
     return {
         "L": jnp.max(L),
