@@ -90,6 +90,27 @@ def test_solve_with_exact_ties_terminates_and_is_optimal():
     assert int(sol.iterations) <= 2
 
 
+def test_solve_many_gives_each_mdp_the_bits_of_solving_it_alone():
+    # MDPs whose policy iterations take different numbers of steps: the loop runs until the last is stable and
+    # keeps each result as it stopped; the engine's fixed-order reductions make every entry bitwise the lone solve.
+    mdps = [random_mdps(1, S=20, A=4, gamma=g, seed=seed)[0] for g, seed in ((0.3, 0), (0.9, 1), (0.3, 2))]
+    many = bm.solve_many(*mdps)
+    alone = [bm.solve(m) for m in mdps]
+    assert len({int(a.iterations) for a in alone}) > 1, [int(a.iterations) for a in alone]
+    for i, a in enumerate(alone):
+        for field in ("v", "q", "pi", "iterations", "residual"):
+            np.testing.assert_array_equal(getattr(many, field)[i], getattr(a, field), err_msg=f"{field} of MDP {i}")
+
+
+def test_solve_stopped_by_max_iterations_returns_a_policy_with_its_own_value():
+    mdp = random_mdps(1, S=20, A=4, gamma=0.9, seed=1)[0]
+    assert int(bm.solve(mdp).iterations) == 3
+    sol = bm.solve(mdp, max_iterations=2)
+    assert int(sol.iterations) == 2 and float(sol.residual) > 0  # not yet optimal, and the residual says so
+    np.testing.assert_allclose(sol.v, bm.policy_evaluation(mdp, sol.pi), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(sol.q, bm.q_backup(mdp, sol.v), rtol=0, atol=1e-12)
+
+
 def test_terminal_states_are_absorbing_with_zero_value():
     P = np.zeros((3, 1, 3)); P[0, 0, 1] = 1; P[1, 0, 2] = 1; P[2, 0, 0] = 1
     r = np.array([[1.0], [2.0], [5.0]])

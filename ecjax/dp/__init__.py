@@ -24,6 +24,7 @@ from ecjax.dp.operators import (
     q_policy,
     r_pi,
     solve,
+    solve_many,
     value_iteration,
 )
 from ecjax.dp.bounds import (

@@ -198,6 +198,20 @@ def solve(mdp: FiniteMDP, max_iterations: int = 1000) -> Solution:
     )
 
 
+def solve_many(*mdps: FiniteMDP, max_iterations: int = 1000) -> Solution:
+    """Solves MDPs of one shape (e.g. M and its surrogate) in one vmapped :func:`solve`: each field of the
+    result gains a leading axis, one entry per MDP in the order given.
+
+    One copy of policy iteration to compile instead of one per MDP; each entry holds the bits of solving
+    that MDP alone (the engine's reductions add in a fixed order whatever the batch), and the loop runs
+    until the last of them is stable (the others' results are kept as they stopped).
+    """
+    for mdp in mdps:
+        check_mdp(mdp)
+    stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *mdps)
+    return jax.vmap(lambda m: solve(m, max_iterations))(stacked)
+
+
 def value_iteration(
     mdp: FiniteMDP,
     v0: jax.Array | None = None,

@@ -177,10 +177,8 @@ def measure_sigma_tradeoff(cfg: SigmaTradeoffConfig, key: jax.Array) -> dict[str
     live = (~cmdp.terminal).astype(dtype)
     gamma = cmdp.gamma
 
-    # M_0 and M_σ solved in one vmapped policy iteration (one copy of it to compile; the bits of two solves).
     msig = sg.sigma_surrogate(cmdp, actions, sigma, cfg.num_nodes)
-    pair = jax.tree.map(lambda m0, m: jnp.stack([m0, m]), sg.sigma_surrogate(cmdp, actions, 0.0, cfg.num_nodes), msig)
-    sols = jax.vmap(bm.solve)(pair)
+    sols = bm.solve_many(sg.sigma_surrogate(cmdp, actions, 0.0, cfg.num_nodes), msig)  # M_0 and M_σ, one program
     v_star, v_sigma, q_sigma, pi_sigma = sols.v[0], sols.v[1], sols.q[1], sols.pi[1]
     mu_star = actions[jnp.argmax(pi_sigma, axis=-1)]
     gap = lambda u: _gap(cfg, msig, q_sigma, v_sigma, mu_star, u)

@@ -92,9 +92,7 @@ def measure_tradeoff(cfg: TradeoffConfig, key: jax.Array) -> dict[str, jax.Array
     start = jnp.argmax(mdp.p0)
     live = (~mdp.terminal).astype(mdp.r.dtype)
 
-    # M and M_α solved in one vmapped policy iteration (one copy of it to compile; the bits of two solves).
-    sols = jax.vmap(bm.solve)(jax.tree.map(lambda m, m_alpha: jnp.stack([m, m_alpha]), mdp,
-                                           al.alpha_surrogate(mdp, alpha, cfg.pi0)))
+    sols = bm.solve_many(mdp, al.alpha_surrogate(mdp, alpha, cfg.pi0))  # M and M_α in one program
     v_star, v_alpha, pi_alpha = sols.v[0], sols.v[1], sols.pi[1]
     L = bounds.lipschitz(mdp, cfg.pi0, v_star)
 

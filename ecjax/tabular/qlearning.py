@@ -393,11 +393,9 @@ def learner_config(cfg: QLearningConfig) -> QLearningConfig:
 
 
 def exact_solution(cfg: QLearningConfig) -> Exact:
-    """M and its surrogate M_α (:func:`ecjax.dp.alpha.alpha_surrogate`) solved in one vmapped policy
-    iteration: one copy of it to compile, and the bits of two separate solves (batch-independent reductions)."""
-    pair = jax.tree.map(lambda m, m_alpha: jnp.stack([m, m_alpha]), cfg.mdp,
-                        al.alpha_surrogate(cfg.mdp, cfg.alpha, cfg.pi0))
-    sol = jax.vmap(bm.solve)(pair)
+    """M and its surrogate M_α (:func:`ecjax.dp.alpha.alpha_surrogate`), solved in one program
+    (:func:`ecjax.dp.operators.solve_many`)."""
+    sol = bm.solve_many(cfg.mdp, al.alpha_surrogate(cfg.mdp, cfg.alpha, cfg.pi0))
     # q_mix = r + γ P v*_α, the ordinary q of the α-optimal mixture (as al.alpha_optimal returns it).
     return Exact(q_star=sol.q[0], q_mix=bm.q_backup(cfg.mdp, sol.v[1]), q_alpha=sol.q[1], v_star=sol.v[0])
 
