@@ -349,7 +349,7 @@ def test_two_configs_of_one_named_task_have_one_static_structure_so_jit_reuses_i
                 else builder(env, env_kwargs=kwargs, sigma=0.2) for _ in range(2))
     assert jax.tree.structure(one) == jax.tree.structure(two) and hash(jax.tree.structure(one)) == hash(
         jax.tree.structure(two))
-    # other kwargs are another task; a value of another type is another key (1 and True, 1 and 1.0)
+    # other kwargs are another task
     other = {k: (not v if isinstance(v, bool) else tuple(x / 2 for x in v) if isinstance(v, tuple) else v / 2)
              for k, v in kwargs.items()} or None
     if other:
@@ -357,7 +357,7 @@ def test_two_configs_of_one_named_task_have_one_static_structure_so_jit_reuses_i
     from ecjax.envs import gym
 
     assert gym.make("CartPole-v1")[0] is gym.make("CartPole-v1")[0]
-    minimal = lambda v: gym.make("Breakout-MinAtar", use_minimal_action_set=v)[0]
+    minimal = lambda v: gym.make("Breakout-MinAtar", use_minimal_action_set=v)[0]  # a value's type is in its key
     assert minimal(True) is minimal(True) and minimal(True) is not minimal(1)
     cliff = lambda **kw: gym.make("T-Cliff-Walking", **kw)[0]
     assert cliff(gamma=0.5) is not cliff(gamma=0.25)
