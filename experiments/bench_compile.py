@@ -3,9 +3,10 @@
 Each case is a fresh process (no compilation cache) that builds a config and runs one ``sweep`` call of N
 agents on one device: the paper-setting σ-DDPG config (ecjax's defaults; a short run: ``--steps`` env steps,
 one evaluation) on each task, α-DDQN's on CartPole (ecjax's defaults, the same short run) and tabular
-Q-learning's on T-Cliff-Walking (10 × ``--steps`` steps, two exact evaluations).  Recorded: ``before_run_s``, the sweep call's wall time before its run (making the task, the checks,
-the memory estimate's trace, then tracing, lowering and XLA's compile of the one program: what a user waits
-for), the sweep's ``compile_s`` (the last three alone) and the time the run took.  Issue 18's target: under
+Q-learning's on T-Cliff-Walking (10 × ``--steps`` steps, two exact evaluations).  Recorded: ``before_run_s``,
+the sweep call's wall time before its run (making the task, the checks, the memory estimate's trace, then
+tracing, lowering and XLA's compile of the one program: what a user waits for), the sweep's ``compile_s``
+(the last three alone) and the time the run took.  Issue 18's target: under
 20 s at 100 agents, flat in the agent count.
 
 With ``--baseline TREE`` (another checkout, e.g. ``git worktree add /tmp/before <commit>``) every case
