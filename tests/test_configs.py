@@ -338,22 +338,20 @@ def test_a_brax_task_handle_is_the_task_it_names():
         ddpg.ddpg_config("hopper", backend="physx")
 
 
-@pytest.mark.parametrize("builder, env, kwargs", [
-    (ddqn.ddqn_config, "CartPole-v1", {}), (ddqn.ddqn_config, "Breakout-MinAtar", {"use_minimal_action_set": False}),
-    (ddqn.ddqn_config, "T-Cliff-Walking", {"gamma": 0.9}), (ddpg.ddpg_config, "quadratic_bandit", {"target": (0.1,)}),
-    (ddpg.ddpg_config, "linear_quadratic", {"c": 2.0})])
-def test_two_configs_of_one_named_task_have_one_static_structure_so_jit_reuses_its_program(builder, env, kwargs):
+@pytest.mark.parametrize("builder, env, kwargs, other", [
+    (ddqn.ddqn_config, "CartPole-v1", {}, None),
+    (ddqn.ddqn_config, "Breakout-MinAtar", {"use_minimal_action_set": False}, {"use_minimal_action_set": True}),
+    (ddqn.ddqn_config, "T-Cliff-Walking", {"gamma": 0.9}, {"gamma": 0.45}),
+    (ddpg.ddpg_config, "quadratic_bandit", {"target": (0.1,)}, {"target": (0.05,)}),
+    (ddpg.ddpg_config, "linear_quadratic", {"c": 2.0}, {"c": 1.0})])
+def test_two_configs_of_one_named_task_have_one_static_structure_so_jit_reuses_its_program(builder, env, kwargs, other):
     # jax.jit keys its traced programs on the static fields, compared with ==: the env object is one of them.
     # Before, each builder call made a new env object (compared by identity) and a new config retraced train.
-    one, two = (builder(env, env_kwargs=kwargs, alpha=0.2) if builder is ddqn.ddqn_config
-                else builder(env, env_kwargs=kwargs, sigma=0.2) for _ in range(2))
-    assert jax.tree.structure(one) == jax.tree.structure(two) and hash(jax.tree.structure(one)) == hash(
-        jax.tree.structure(two))
-    # other kwargs are another task
-    other = {k: (not v if isinstance(v, bool) else tuple(x / 2 for x in v) if isinstance(v, tuple) else v / 2)
-             for k, v in kwargs.items()} or None
-    if other:
-        assert jax.tree.structure(builder(env, env_kwargs=other)) != jax.tree.structure(one)
+    structure = lambda kw: jax.tree.structure(builder(env, env_kwargs=kw))
+    one, two = structure(kwargs), structure(kwargs)
+    assert one == two and hash(one) == hash(two)
+    if other is not None:  # other kwargs are another task
+        assert structure(other) != one
     from ecjax.envs import gym
 
     assert gym.make("CartPole-v1")[0] is gym.make("CartPole-v1")[0]

@@ -1,9 +1,11 @@
 """Divergence flags: an agent whose losses or parameters go non-finite is flagged; the others are untouched."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ecjax.deep import ddpg, ddqn
+from ecjax.deep import ddpg, ddqn, health
 from ecjax.sweeps import grid, sweep
 
 from helpers import small_ddqn as small
@@ -41,11 +43,6 @@ def test_ddqn_agent_with_an_absurd_learning_rate_is_flagged():
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_all_finite_finds_one_bad_entry_in_any_leaf_of_any_tree_and_under_vmap(bad):
-    import jax
-    import jax.numpy as jnp
-
-    from ecjax.deep import health
-
     trees = ({"w": jnp.ones((3, 2), jnp.float32), "b": jnp.zeros(2, jnp.float32)},
              [jnp.full((4,), 3e38, jnp.float32), jnp.arange(3)])   # large but finite; an int leaf
     assert bool(health.all_finite(*trees)) and bool(health.all_finite()) and bool(health.all_finite({}))

@@ -417,7 +417,7 @@ def evaluate(cfg: QLearningConfig, exact: Exact, state: AgentState) -> dict[str,
     q_fix = jnp.where(cfg.criterion == crit.STANDARD, exact.q_star, exact.q_mix)
     sup = lambda d: jnp.max(jnp.where(live[:, None], jnp.abs(d), 0.0))
     # The 2 + B policies are evaluated in one vmapped solve (one copy of it to compile; the bits are those
-    # of three separate solves, the engine's reductions being batch-independent).
+    # of separate solves, the engine's reductions being batch-independent).
     mixes = jax.vmap(lambda b: al.mixture(pi_hat, cfg.pi0, b))(cfg.betas)
     values = jax.vmap(value)(jnp.concatenate([pi_hat[None], al.mixture(pi_hat, cfg.pi0, alpha)[None], mixes]))
     return {
