@@ -338,6 +338,27 @@ def test_a_brax_task_handle_is_the_task_it_names():
         ddpg.ddpg_config("hopper", backend="physx")
 
 
+def test_brax_task_handles_share_a_task_only_for_plain_kwargs(monkeypatch):
+    """Handles compared by the repr of their kwargs, so two arrays differing only where NumPy abbreviates
+    (or two objects named by a reused address) were one task: a jitted train reused the other's program."""
+    from ecjax.envs import control
+
+    made = []
+    monkeypatch.setattr(control, "make", lambda name, backend=None, **kw: made.append(kw) or object())
+    monkeypatch.setattr(ddpg.NamedTask, "_made", {})  # the fakes kept out of the process's cache
+    x = np.zeros(2000)
+    y = x.copy()
+    y[1000] = 1.0
+    assert repr(x) == repr(y)  # what the key was made of
+    a, b = ddpg.NamedTask("hopper", kwargs={"w": x}), ddpg.NamedTask("hopper", kwargs={"w": y})
+    assert a != b and a == a and a != ddpg.NamedTask("hopper", kwargs={"w": x})  # an array: each handle its own
+    assert a.make() is a.make() and a.make() is not b.make() and len(made) == 2
+    assert a._key() is None and a not in ddpg.NamedTask._made.values()
+    plain = [ddpg.NamedTask("hopper", kwargs={"s": v}) for v in (1, 1.0, True, (1, 2.0), "1")]
+    assert len(set(plain)) == 5 and all(p == ddpg.NamedTask("hopper", kwargs={"s": p.kwargs["s"]}) for p in plain)
+    assert ddpg.NamedTask("hopper", kwargs={"s": 1}).make() is plain[0].make() and len(made) == 3
+
+
 @pytest.mark.parametrize("builder, env, kwargs, other", [
     (ddqn.ddqn_config, "CartPole-v1", {}, None),
     (ddqn.ddqn_config, "Breakout-MinAtar", {"use_minimal_action_set": False}, {"use_minimal_action_set": True}),

@@ -38,7 +38,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from ecjax import _checks, prng
+from ecjax import _checks, _keys, prng
 from ecjax import criterion as crit
 from ecjax._numerics import computed_once
 from ecjax.deep import fused_norm, health, replay
@@ -151,40 +151,52 @@ class NamedTask:
     A config holds the handle, so that building one imports and loads nothing (Brax's import, its system
     loading and the abstract traces took 2-3 s of a build here); tracing ``train`` makes the task, and every
     attribute (``reset``, ``step``, ``observation_size``, ``sys``) is the made task's, so the numbers
-    are the task's own.  Handles compare and hash by (name, backend, kwargs): two configs of the same
-    task share one compiled program.
+    are the task's own.  Handles of plain kwargs (numbers, strings, tuples of them: :mod:`ecjax._keys`)
+    compare and hash by (name, backend, kwargs), so two configs of the same task share one compiled program;
+    a handle with any other kwarg (an array, say) makes its own task and equals only itself.
     """
 
     _made: dict[tuple, Any] = {}
+    _own: Any = None  # the task of a handle whose kwargs have no key (not shared)
 
     def __init__(self, name: str, backend: str | None = None, kwargs: dict[str, Any] | None = None):
         # the default backend named, so that a default and an explicit choice of it are the same task
         self.name, self.kwargs = name, dict(kwargs or {})
         self.backend = control.default_backend(name) if backend is None else backend
 
-    def _key(self) -> tuple:
-        return self.name, self.backend, tuple(sorted((k, repr(v)) for k, v in self.kwargs.items()))
+    def _key(self) -> tuple | None:
+        kwargs_key = _keys.kwargs_key(self.kwargs)
+        return None if kwargs_key is None else (self.name, self.backend, kwargs_key)
 
     def make(self) -> Any:
-        """The task itself (made once per process and key)."""
+        """The task itself (made once per process and key, or once per handle whose kwargs have none)."""
         key = self._key()
-        if key not in NamedTask._made:
+        made = self._own if key is None else NamedTask._made.get(key)
+        if made is None:
             # Usually first asked for inside the trace of `train`: evaluated eagerly, so that the task's arrays
             # (Brax's system) are concrete, as when made outside, not tracers of that trace leaking into the cache.
             with jax.ensure_compile_time_eval():
-                NamedTask._made[key] = control.make(self.name, backend=self.backend, **self.kwargs)
-        return NamedTask._made[key]
+                made = control.make(self.name, backend=self.backend, **self.kwargs)
+            if key is None:
+                self._own = made
+            else:
+                NamedTask._made[key] = made
+        return made
 
     def __getattr__(self, attr: str) -> Any:
-        if attr.startswith("__") or attr in ("name", "backend", "kwargs"):
+        if attr.startswith("_") or attr in ("name", "backend", "kwargs"):
             raise AttributeError(attr)  # protocols (numpy's, copy's) and an unset handle are not the task's
         return getattr(self.make(), attr)
 
     def __eq__(self, other: Any) -> bool:
-        return isinstance(other, NamedTask) and self._key() == other._key()
+        if self is other:
+            return True
+        key = self._key()
+        return isinstance(other, NamedTask) and key is not None and key == other._key()
 
     def __hash__(self) -> int:
-        return hash(self._key())
+        key = self._key()
+        return id(self) if key is None else hash(key)
 
     def __repr__(self) -> str:
         return f"NamedTask({self.name!r}, backend={self.backend!r}, kwargs={self.kwargs!r})"

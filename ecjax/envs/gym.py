@@ -22,6 +22,8 @@ import sys
 import types
 from typing import Any
 
+from ecjax import _keys
+
 MINATAR = ("Breakout-MinAtar", "Asterix-MinAtar", "Freeway-MinAtar", "SpaceInvaders-MinAtar")
 CLASSIC = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
 TABULAR = ("T-Cliff-Walking",)
@@ -71,24 +73,13 @@ def make(name: str, **kwargs) -> tuple[Any, Any]:
     gymnax envs are stateless (their state and params are arguments), so sharing one changes no number.
     """
     check_name(name)
-    values = [_plain_key(v) for _, v in sorted(kwargs.items())]
-    if any(v is None for v in values):
+    kwargs_key = _keys.kwargs_key(kwargs)
+    if kwargs_key is None:
         return _make(name, **kwargs)
-    key = (name, *zip(sorted(kwargs), values))
+    key = (name, kwargs_key)
     if key not in _MADE:
         _MADE[key] = _make(name, **kwargs)
     return _MADE[key]
-
-
-def _plain_key(value: Any) -> tuple | None:
-    """A hashable key of a number, string, bool or None, or a tuple of them, with each value's type (so that
-    ``1``, ``1.0`` and ``True`` are three keys); None for anything else (not shared)."""
-    if isinstance(value, tuple):
-        keys = tuple(_plain_key(v) for v in value)
-        return None if any(k is None for k in keys) else ("tuple", keys)
-    if value is None or type(value) in (bool, int, float, str):
-        return type(value).__name__, value
-    return None
 
 
 def _make(name: str, **kwargs) -> tuple[Any, Any]:
