@@ -34,9 +34,17 @@ def folders(tmp_path_factory):
     return out
 
 
+def _scale_lines(ax):
+    """The line collections of ``ax`` that hold lines (a colour scale's, drawn as one artist; a colour bar's
+    dividers are an empty one)."""
+    from matplotlib.collections import LineCollection
+
+    return [c for c in ax.collections if isinstance(c, LineCollection) and len(c.get_segments())]
+
+
 def _drawn(fig):
     fig.draw_without_rendering()
-    return [ax for ax in fig.axes if ax.get_visible() and ax.lines]
+    return [ax for ax in fig.axes if ax.get_visible() and (ax.lines or _scale_lines(ax))]
 
 
 def _legend_outside(fig):
@@ -86,6 +94,23 @@ def test_plot_on_each_learners_default_outputs(folders, fam, curves, panels, cap
     assert _legend_outside(fig)
     assert all("n = 2 seeds" in ax.get_title() for ax in axes) or "n = 2 seeds per line" in fig.get_suptitle()
     assert "90% t-interval over seeds" in fig.get_suptitle()
+
+
+def test_a_band_is_each_steps_t_interval_over_its_finite_values():
+    from scipy.stats import t
+
+    curves = np.random.default_rng(0).normal(size=(6, 5))
+    curves[:2, 1] = curves[:5, 3] = np.nan  # steps with 4 and 1 finite values
+    for level in (0.9, 0.95, 0.5):
+        m, h = figures.interval(curves, level)
+        for j in range(5):
+            x = curves[np.isfinite(curves[:, j]), j]
+            assert m[j] == pytest.approx(x.mean(), rel=1e-12)
+            if x.size < 2:
+                assert np.isnan(h[j])
+            else:
+                want = t.ppf(0.5 + level / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size)
+                assert h[j] == pytest.approx(want, rel=1e-12)
 
 
 def test_lines_are_the_seed_mean_and_bands_the_t_interval(folders):
@@ -158,10 +183,26 @@ def test_plot_on_the_exact_job_whose_curves_run_over_a_beta_grid(folders):
     axes = _drawn(fig)
     assert len(axes) == 2 * 7
     betas = res.step_axes["v_beta_start"]
+    hue = figures.hue_colors(res, "alpha")
     for ax in axes:
-        assert len(ax.get_lines()) == 101
-        assert np.allclose(ax.get_lines()[0].get_xdata(), betas)
+        (lines,) = _scale_lines(ax)  # 101 lines as one artist, and their bands as another
+        assert not ax.get_lines() and len(lines.get_segments()) == 101
+        assert np.allclose(lines.get_segments()[0][:, 0], betas)
         assert ax.get_xlabel() in ("", "step axis (given to the sweep)")
+    # a line is its α's seed mean, in its α's colour, over the band of its t-interval
+    ax, delta = axes[1], float(res.grid.axes[1].values[1])
+    cells = [figures.interval(res.select(alpha=float(a), delta=delta).metrics["v_beta_start"].astype(float))
+             for a in res.grid.axes[0].values]
+    k = int(np.argmax([np.nanmax(h) > 0 for _, h in cells]))  # an α whose seeds spread (by rounding, here)
+    m, h = cells[k]
+    assert np.nanmax(h) > 0
+    (lines,) = _scale_lines(ax)
+    np.testing.assert_allclose(lines.get_colors()[k], hue.colors[k])
+    np.testing.assert_allclose(lines.get_segments()[k], np.column_stack([betas, m]), rtol=1e-12)
+    (bands,) = [c for c in ax.collections if c is not lines]
+    mine = [p for p, c in zip(bands.get_paths(), bands.get_facecolors()) if np.allclose(c[:3], hue.colors[k][:3])]
+    ys = np.concatenate([p.vertices[:, 1] for p in mine])  # (lines without spread have no band)
+    np.testing.assert_allclose([ys.min(), ys.max()], [np.min(m - h), np.max(m + h)], rtol=1e-12)
     assert any(cb for cb in fig.axes if cb.get_ylabel() == "α")  # the colour bar
     # any axis the user names: criteria-free panels per α are too many, refused by name
     with pytest.raises(ValueError, match="argument 'panels'"):

@@ -29,7 +29,6 @@ objects (no pyplot state), rendered with Agg when saved.
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import io
 import os
 import tempfile
@@ -205,17 +204,8 @@ def interval(curves: np.ndarray, level: float = 0.9) -> tuple[np.ndarray, np.nda
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        if "level" in inspect.signature(stats.band).parameters:
-            m, h = stats.band(curves, level=level)
-        else:
-            m, h = stats.band(curves)  # the 90% interval; other levels by the ratio of t quantiles
-            if level != 0.9:
-                from scipy.stats import t
-
-                dof = np.maximum(np.sum(np.isfinite(curves), 0) - 1, 1)
-                h = h * t.ppf(0.5 + level / 2, dof) / t.ppf(0.95, dof)
-        n = np.sum(np.isfinite(curves), 0)
-        h = np.where(n >= 2, h, np.nan)
+        m, h = stats.band(curves, level=level)
+        h = np.where(np.sum(np.isfinite(curves), 0) >= 2, h, np.nan)
     return np.asarray(m, float), np.asarray(h, float)
 
 
@@ -385,20 +375,49 @@ def draw_curves(ax, result, row: Row | str, *, hue: str | None = "auto", level: 
                          "draw them as panels)")
     hkeys = _keys(result, sorted(hb))[:, 0] if hb else np.zeros(len(result), np.int64)
     many = info.scale is not None
-    counts = []
+    counts, drawn = [], []
     for h in dict.fromkeys(hkeys.tolist()):
         idx = np.flatnonzero(hkeys == h)
         x, y = _cell_values(result, idx, row)
         m, half = interval(y, level)
-        color = info.colors[h]
+        banded = bool(np.isfinite(half).any() and np.nanmax(half) > 0)
+        drawn.append((x, m, half if banded else None, info.colors[h]))
+        counts.append(len(idx))
+        if many:
+            continue
         text = info.labels[h] if hue is not None else ""
         text = (labels or {}).get(text, text)
-        label = None if many else (f"{text}{suffix}" if text else (suffix.lstrip(", ") or row.label))
-        ax.plot(x, m, linestyle, color=color, lw=1.0 if many else 1.6, label=label)
-        if np.isfinite(half).any() and np.nanmax(half) > 0:
-            ax.fill_between(x, m - half, m + half, color=color, alpha=0.08 if many else 0.2, lw=0)
-        counts.append(len(idx))
+        ax.plot(x, m, linestyle, color=info.colors[h], lw=1.6,
+                label=f"{text}{suffix}" if text else (suffix.lstrip(", ") or row.label))
+        if banded:
+            ax.fill_between(x, m - half, m + half, color=info.colors[h], alpha=0.2, lw=0)
+    if many:
+        _draw_scale(ax, drawn, linestyle)
     return counts
+
+
+def _draw_scale(ax, drawn: list[tuple[np.ndarray, np.ndarray, np.ndarray | None, Any]], linestyle: str) -> None:
+    """The lines ``(x, mean, half-width or None, colour)`` of a colour scale, unlabelled (the colour bar says
+    their values), as one line collection and one band collection: two artists for the layout and the renderer
+    to visit instead of two per line.  Each band is filled where its mean and half-width are finite, as
+    ``fill_between`` fills."""
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    ax.add_collection(LineCollection([np.column_stack([x, m]) for x, m, _, _ in drawn], linestyles=linestyle,
+                                     colors=[c for *_, c in drawn], linewidths=1.0, zorder=2))
+    polygons, colors = [], []
+    for x, m, half, color in drawn:
+        if half is None:
+            continue
+        ok = np.concatenate([[False], np.isfinite(x) & np.isfinite(m) & np.isfinite(half), [False]])
+        starts, stops = np.flatnonzero(ok[1:] & ~ok[:-1]), np.flatnonzero(~ok[1:] & ok[:-1])
+        for a, b in zip(starts, stops):
+            xs, lo, hi = x[a:b], (m - half)[a:b], (m + half)[a:b]
+            polygons.append(np.concatenate([np.column_stack([xs, lo]), np.column_stack([xs[::-1], hi[::-1]])]))
+            colors.append(color)
+    if polygons:
+        ax.add_collection(PolyCollection(polygons, facecolors=colors, alpha=0.08, linewidths=0, zorder=1))
+    ax.autoscale_view()
 
 
 def legend(fig, **kwargs):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy import stats
 
@@ -15,9 +17,18 @@ def ci90(x: np.ndarray) -> tuple[float, float]:
     return float(x.mean()), float(stats.t.ppf(0.95, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
 
 
-def band(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per step of ``curves [seeds, T]``: the mean and the 90% t half-width over the finite values."""
+def band(curves: np.ndarray, level: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
+    """Per step of ``curves [seeds, T]``: the mean and the ``level`` t half-width over the finite values."""
     m = np.nanmean(curves, 0)
     n = np.sum(np.isfinite(curves), 0)
-    h = stats.t.ppf(0.95, np.maximum(n - 1, 1)) * np.nanstd(curves, 0, ddof=1) / np.sqrt(np.maximum(n, 1))
+    dof, where = np.unique(np.maximum(n - 1, 1), return_inverse=True)
+    q = np.array([_t_quantile(float(level), int(d)) for d in dof])[where.reshape(n.shape)]
+    h = q * np.nanstd(curves, 0, ddof=1) / np.sqrt(np.maximum(n, 1))
     return m, h
+
+
+@functools.lru_cache(maxsize=1024)
+def _t_quantile(level: float, dof: int) -> float:
+    """The two-sided ``level`` quantile of Student's t (scipy's ppf costs a millisecond a call, and a figure of a
+    hundred lines asks for the same few thousands of times)."""
+    return float(stats.t.ppf(0.5 + level / 2, dof))
