@@ -16,7 +16,9 @@ def value_key(value: Any) -> tuple | None:
     if isinstance(value, tuple):
         keys = tuple(value_key(v) for v in value)
         return None if any(k is None for k in keys) else ("tuple", keys)
-    if value is None or type(value) in (bool, int, float, str):
+    if type(value) is float:
+        return "float", value.hex()  # exact, and -0.0 apart from 0.0 (which == would join)
+    if value is None or type(value) in (bool, int, str):
         return type(value).__name__, value
     return None
 

@@ -354,8 +354,8 @@ def test_brax_task_handles_share_a_task_only_for_plain_kwargs(monkeypatch):
     assert a != b and a == a and a != ddpg.NamedTask("hopper", kwargs={"w": x})  # an array: each handle its own
     assert a.make() is a.make() and a.make() is not b.make() and len(made) == 2
     assert a._key() is None and a not in ddpg.NamedTask._made.values()
-    plain = [ddpg.NamedTask("hopper", kwargs={"s": v}) for v in (1, 1.0, True, (1, 2.0), "1")]
-    assert len(set(plain)) == 5 and all(p == ddpg.NamedTask("hopper", kwargs={"s": p.kwargs["s"]}) for p in plain)
+    plain = [ddpg.NamedTask("hopper", kwargs={"s": v}) for v in (1, 1.0, True, (1, 2.0), "1", 0.0, -0.0)]
+    assert len(set(plain)) == 7 and all(p == ddpg.NamedTask("hopper", kwargs={"s": p.kwargs["s"]}) for p in plain)
     assert ddpg.NamedTask("hopper", kwargs={"s": 1}).make() is plain[0].make() and len(made) == 3
 
 
