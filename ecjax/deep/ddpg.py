@@ -566,7 +566,10 @@ def reset_envs(cfg: DDPGConfig, key, n: int | None = None):
     return jax.tree.map(lambda x, a: jnp.asarray(x, a.dtype), st, after)
 
 
-def init(cfg: DDPGConfig, key) -> TrainState:
+def init(cfg: DDPGConfig, key, *, pool: bool = True) -> TrainState:
+    """An agent's initial state.  ``pool=False`` leaves out the reset pool's draw (the pool is then a copy of the
+    initial env states), for a caller that refreshes it before its first use, as :func:`train_state` does: on a
+    Brax task, a reset fewer for XLA to compile (each is Brax's physics, inlined)."""
     k_actor, k_critic, k_env, k_pool = jax.random.split(key, 4)
     actor_net, critic_net = networks(cfg)
     O, d = cfg.obs_size, cfg.action_size
@@ -579,11 +582,12 @@ def init(cfg: DDPGConfig, key) -> TrainState:
     if cfg.noise == "ou":  # N_{t-1}, which N_t was drawn given: the actor's D2 draws need it (see actor_noise)
         example["prev_noise"] = jnp.zeros(d, jnp.float32)
     E = cfg.num_envs
+    env_state = reset_envs(cfg, k_env)
     return TrainState(actor=actor, critic=critic, actor_target=actor, critic_target=critic,
                       actor_opt=opt_a.init(actor), critic_opt=opt_c.init(critic), obs_stats=stats_init(O),
-                      buffer=replay.init(example, cfg.buffer_size), env_state=reset_envs(cfg, k_env),
+                      buffer=replay.init(example, cfg.buffer_size), env_state=env_state,
                       t_episode=jnp.zeros(E, jnp.int32), ep_return=jnp.zeros(E, jnp.float32),
-                      noise=jnp.zeros((E, d), jnp.float32), reset_pool=reset_envs(cfg, k_pool))
+                      noise=jnp.zeros((E, d), jnp.float32), reset_pool=reset_envs(cfg, k_pool) if pool else env_state)
 
 
 def _where_env(done, new, old):
@@ -814,7 +818,7 @@ def train_state(cfg: DDPGConfig, key: jax.Array) -> tuple[TrainState, dict[str, 
     ``diverged`` and ``diverged_step`` (:mod:`ecjax.deep.health`).  :func:`train` returns the curves only.
     """
     k_init, k_run, k_eval = jax.random.split(prng.fast(key), 3)  # the same numbers, unrolled Threefry
-    ts = init(cfg, k_init)
+    ts = init(cfg, k_init, pool=False)  # the first acting step refreshes the pool (u = 0 or i = 0 below)
     unit = cfg.train_every * cfg.num_envs
     units_per_block = cfg.eval_every // unit
     n_blocks = cfg.num_steps // cfg.eval_every
