@@ -184,7 +184,7 @@ class NamedTask:
         return made
 
     def __getattr__(self, attr: str) -> Any:
-        if attr.startswith("_") or attr in ("name", "backend", "kwargs"):
+        if attr.startswith("__") or attr in ("name", "backend", "kwargs"):
             raise AttributeError(attr)  # protocols (numpy's, copy's) and an unset handle are not the task's
         return getattr(self.make(), attr)
 
