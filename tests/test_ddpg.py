@@ -276,23 +276,24 @@ def test_time_limits_truncate_and_terminations_are_counted_apart():
 @pytest.mark.parametrize("train_every", [1, 40])  # the pool refreshed between units, and inside one (> reset_every)
 def test_train_refreshes_the_reset_pool_before_an_episode_restarts_from_it(train_every, monkeypatch):
     # train_state leaves the initial pool undrawn (init(pool=False): a Brax reset fewer to compile), its first acting
-    # step refreshing it: a pool of NaNs must change no bit, with many episodes restarted from the pool.
+    # step refreshing it: a pool of NaNs must change no bit, with many episodes restarted from the pool.  One
+    # program, the poison its argument.
     cfg = ddpg.ddpg_config("linear_quadratic", num_steps=160, eval_every=80, learning_starts=40, buffer_size=160,
                            batch_size=32, max_episode_steps=5, eval_steps=10, eval_envs=1, train_every=train_every)
-    want = jax.jit(lambda c, k: ddpg.train(c, k))(cfg, jax.random.key(3))
-    real, asked = ddpg.init, []
+    real, asked, poison = ddpg.init, [], []
 
     def poisoned(cfg, key, *, pool=True):
         asked.append(pool)
         ts = real(cfg, key, pool=pool)
-        nan = lambda x: jnp.full_like(x, jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x
+        nan = lambda x: jnp.where(poison[0], jnp.nan, x) if jnp.issubdtype(x.dtype, jnp.floating) else x
         return ts if pool else ts.replace(reset_pool=jax.tree.map(nan, ts.reset_pool))
 
     monkeypatch.setattr(ddpg, "init", poisoned)
-    got = jax.jit(lambda c, k: ddpg.train(c, k))(cfg, jax.random.key(3))  # a new function: traced again
+    run = jax.jit(lambda c, k, p: poison.insert(0, p) or ddpg.train(c, k))
+    clean, got = run(cfg, jax.random.key(3), False), run(cfg, jax.random.key(3), True)
     assert asked == [False] and np.sum(got["episodes_truncated"]) == 160 // 5
-    for k in want:
-        np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+    for k in clean:
+        np.testing.assert_array_equal(got[k], clean[k], err_msg=k)
 
 
 def test_test_return_is_the_return_of_mu_rolled_out_by_hand():
