@@ -6,8 +6,8 @@ one evaluation) on each task, α-DDQN's on CartPole (ecjax's defaults, the same 
 Q-learning's on T-Cliff-Walking (10 × ``--steps`` steps, two exact evaluations).  Recorded: ``before_run_s``,
 the sweep call's wall time before its run (making the task, the checks, the memory estimate's trace, then
 tracing, lowering and XLA's compile of the one program: what a user waits for), the sweep's ``compile_s``
-(the last three alone) and the time the run took.  Issue 18's target: under
-20 s at 100 agents, flat in the agent count.
+(the last three alone) and the time the run took.  Issue 18's target: under 20 s at 100 agents, flat in the
+agent count.
 
 With ``--baseline TREE`` (another checkout, e.g. ``git worktree add /tmp/before <commit>``) every case
 also runs from that tree's ecjax, alternating with this one's, so that the two are timed side by side.

@@ -289,7 +289,12 @@ def test_train_refreshes_the_reset_pool_before_an_episode_restarts_from_it(train
         return ts if pool else ts.replace(reset_pool=jax.tree.map(nan, ts.reset_pool))
 
     monkeypatch.setattr(ddpg, "init", poisoned)
-    run = jax.jit(lambda c, k, p: poison.insert(0, p) or ddpg.train(c, k))
+
+    @jax.jit
+    def run(cfg, key, nan_pool):
+        poison[:] = [nan_pool]  # read by the poisoned init, in this trace
+        return ddpg.train(cfg, key)
+
     clean, got = run(cfg, jax.random.key(3), False), run(cfg, jax.random.key(3), True)
     assert asked == [False] and np.sum(got["episodes_truncated"]) == 160 // 5
     for k in clean:

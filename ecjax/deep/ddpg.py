@@ -583,11 +583,12 @@ def init(cfg: DDPGConfig, key, *, pool: bool = True) -> TrainState:
         example["prev_noise"] = jnp.zeros(d, jnp.float32)
     E = cfg.num_envs
     env_state = reset_envs(cfg, k_env)
+    reset_pool = reset_envs(cfg, k_pool) if pool else env_state
     return TrainState(actor=actor, critic=critic, actor_target=actor, critic_target=critic,
                       actor_opt=opt_a.init(actor), critic_opt=opt_c.init(critic), obs_stats=stats_init(O),
                       buffer=replay.init(example, cfg.buffer_size), env_state=env_state,
                       t_episode=jnp.zeros(E, jnp.int32), ep_return=jnp.zeros(E, jnp.float32),
-                      noise=jnp.zeros((E, d), jnp.float32), reset_pool=reset_envs(cfg, k_pool) if pool else env_state)
+                      noise=jnp.zeros((E, d), jnp.float32), reset_pool=reset_pool)
 
 
 def _where_env(done, new, old):

@@ -401,6 +401,7 @@ def _draw_scale(ax, drawn: list[tuple[np.ndarray, np.ndarray, np.ndarray | None,
     their values), as one line collection and one band collection: two artists for the layout and the renderer
     to visit instead of two per line.  Each band is filled where its mean and half-width are finite, as
     ``fill_between`` fills."""
+    from matplotlib.cbook import contiguous_regions
     from matplotlib.collections import LineCollection, PolyCollection
 
     ax.add_collection(LineCollection([np.column_stack([x, m]) for x, m, _, _ in drawn], linestyles=linestyle,
@@ -409,9 +410,7 @@ def _draw_scale(ax, drawn: list[tuple[np.ndarray, np.ndarray, np.ndarray | None,
     for x, m, half, color in drawn:
         if half is None:
             continue
-        ok = np.concatenate([[False], np.isfinite(x) & np.isfinite(m) & np.isfinite(half), [False]])
-        starts, stops = np.flatnonzero(ok[1:] & ~ok[:-1]), np.flatnonzero(~ok[1:] & ok[:-1])
-        for a, b in zip(starts, stops):
+        for a, b in contiguous_regions(np.isfinite(x) & np.isfinite(m) & np.isfinite(half)):
             xs, lo, hi = x[a:b], (m - half)[a:b], (m + half)[a:b]
             polygons.append(np.concatenate([np.column_stack([xs, lo]), np.column_stack([xs[::-1], hi[::-1]])]))
             colors.append(color)

@@ -14,7 +14,7 @@ def ci90(x: np.ndarray) -> tuple[float, float]:
     x = x[np.isfinite(x)]
     if x.size < 2:
         return float(np.mean(x)) if x.size else float("nan"), float("nan")
-    return float(x.mean()), float(stats.t.ppf(0.95, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+    return float(x.mean()), _t_quantile(0.9, x.size - 1) * float(x.std(ddof=1)) / float(np.sqrt(x.size))
 
 
 def band(curves: np.ndarray, level: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
