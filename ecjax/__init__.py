@@ -7,8 +7,26 @@ Shani, Efroni & Mannor, "Exploration Conscious Reinforcement Learning Revisited"
 * :mod:`ecjax.sweeps`: the one-call sweep over seeds × grids, and results on disk.
 """
 
-from ecjax import dp, envs, sweeps
-from ecjax.sweeps import SweepResult, grid, sweep, zipped
+import importlib
+
+from ecjax import sweeps
+from ecjax.sweeps import SweepResult, grid, zipped
+
+# Loaded at their first use: they import JAX, which reading results (ecjax show, plot, report) does not need.
+_LAZY = ("dp", "envs", "sweep")
+
+
+def __getattr__(name: str):
+    if name == "sweep":
+        return sweeps.sweep
+    if name in _LAZY:
+        return importlib.import_module(f"ecjax.{name}")
+    raise AttributeError(f"module 'ecjax' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __version__ = "0.1.0"
 __all__ = ["dp", "envs", "sweeps", "sweep", "grid", "zipped", "SweepResult"]

@@ -20,6 +20,7 @@ exploration itself (``Σ_a π0(a|s') q(s', a)``, or the mean of
 
 The tabular learners, α-DDQN and σ-DDPG all call these two functions; the
 criterion is an integer leaf, so it is a vmappable sweep axis like α or σ.
+Its indices, names and aliases are :mod:`ecjax.criterion_names`'s (no JAX there), exported here too.
 """
 
 from __future__ import annotations
@@ -29,11 +30,10 @@ import jax.numpy as jnp
 from flax import struct
 
 from ecjax._numerics import ordered_dot
+from ecjax.criterion_names import ALIASES, EXPECTED, NAMES, STANDARD, SURROGATE, criterion_index
 
-STANDARD, EXPECTED, SURROGATE = 0, 1, 2
-NAMES = ("standard", "expected", "surrogate")
-#: Other names of the standard criterion: the plain algorithm each learner family extends.
-ALIASES = {"qlearning": STANDARD, "ddqn": STANDARD, "ddpg": STANDARD}
+__all__ = ["STANDARD", "EXPECTED", "SURROGATE", "NAMES", "ALIASES", "criterion_index", "stored_action",
+           "policy_average", "exploring_value", "bootstrap", "explore_value_if_expected", "td_target", "field"]
 
 
 def stored_action(criterion: jax.Array, a_chosen: jax.Array, a_env: jax.Array) -> jax.Array:
@@ -78,25 +78,6 @@ def explore_value_if_expected(criterion: jax.Array, compute, v_greedy: jax.Array
 def td_target(reward, gamma, terminated, v_next):
     """``r + γ (1 - terminated) v(s')``: termination stops the bootstrap, truncation does not."""
     return reward + gamma * (1.0 - terminated) * v_next
-
-
-def criterion_index(name_or_index) -> int:
-    """``"expected"`` or ``1`` -> ``1`` (``"qlearning"``, ``"ddqn"``, ``"ddpg"`` name the standard
-    criterion); refuses anything else, a float such as ``1.5`` included, with a clear message."""
-    allowed = f"one of {NAMES + tuple(ALIASES)} or 0, 1, 2"
-    if isinstance(name_or_index, str):
-        if name_or_index in ALIASES:
-            return ALIASES[name_or_index]
-        if name_or_index not in NAMES:
-            raise ValueError(f"argument 'criterion' must be {allowed}; got {name_or_index!r}")
-        return NAMES.index(name_or_index)
-    try:
-        index = int(name_or_index)
-    except (TypeError, ValueError):
-        index = None
-    if isinstance(name_or_index, bool) or index not in (STANDARD, EXPECTED, SURROGATE) or index != name_or_index:
-        raise ValueError(f"argument 'criterion' must be {allowed}; got {name_or_index!r}")
-    return index
 
 
 def field(default: int = STANDARD):

@@ -8,7 +8,7 @@ import pytest
 from ecjax.deep import ddpg
 from ecjax.envs.cliff import t_cliff_walking
 from ecjax.sweeps import axis, grid, memory, sweep
-from ecjax.sweeps.sweep import _chunk_width
+from ecjax.sweeps.runner import _chunk_width
 from ecjax.tabular.qlearning import qlearning_config, train
 
 from helpers import ToyConfig, toy_run

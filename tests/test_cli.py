@@ -1,6 +1,8 @@
 """The ``ecjax`` command: sweep from a TOML file and flags, show, plot, rerun a row, and refuse bad input."""
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -95,6 +97,27 @@ def test_show_and_plot(swept, capsys):
     assert "±" in out and out.count("\n") >= 2 * 3 + 1
     assert cli.main(["plot", str(swept / "s"), "--metrics", "v_mix"]) == 0
     assert (swept / "s" / "plot.png").stat().st_size > 1000
+
+
+READS = """
+import json, sys
+from ecjax import cli
+codes = [cli.main(argv) for argv in json.loads(sys.argv[1])]
+print(json.dumps({"codes": codes, "imported": [m for m in ("jax", "flax", "scipy.stats") if m in sys.modules]}))
+"""
+
+
+def test_reading_results_starts_neither_jax_nor_scipy_stats(swept, tmp_path):
+    # Both took 2-4 s of each `ecjax show` or `plot` (and show asked scipy for one t quantile per cell); reading a
+    # sweep needs neither. A fresh process: this one has imported JAX long ago.
+    s = str(swept / "s")
+    reads = [["show", s], ["show", s, "--metrics", "v_mix", "--at", "last:2", "--level", "0.8"],
+             ["plot", s, "--out", str(tmp_path / "p.png")], ["report", s, "--out", str(tmp_path / "r.html")]]
+    done = subprocess.run([sys.executable, "-c", READS, json.dumps(reads)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    assert got == {"codes": [0, 0, 0, 0], "imported": []}
+    assert (tmp_path / "p.png").stat().st_size > 1000 and (tmp_path / "r.html").stat().st_size > 1000
 
 
 @pytest.mark.parametrize("argv, match", [

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.stats
 
 import ecjax
 from ecjax.sweeps import grid, load, load_table, save, sweep, zipped
@@ -147,6 +148,9 @@ def test_summary_gives_mean_and_confidence_interval():
     x = res.metric("final", alpha=0.9)
     np.testing.assert_allclose(s["final"][1], x.mean())
     assert 0 < s["final_ci"][1] < 3 * x.std()
+    for level in (0.5, 0.9, 0.99):  # scipy's own t interval (the summary asks scipy.special for the quantile)
+        want = scipy.stats.t.ppf(0.5 + level / 2, x.size - 1) * scipy.stats.sem(x)
+        np.testing.assert_allclose(res.summary(["final"], level=level)["final_ci"][1], want, rtol=1e-13)
 
 
 def test_batch_size_is_checked_and_never_changes_results():

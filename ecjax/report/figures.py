@@ -56,7 +56,7 @@ def axis_display(name: str) -> str:
 
 def value_labels(result, name: str) -> list[str]:
     """Each value of axis ``name`` as text: its label, a criterion's name, or the number (shortest exact)."""
-    from ecjax import criterion as crit
+    from ecjax import criterion_names as crit
 
     ax = _axis(result, name)
     if ax.labels is not None:
@@ -74,7 +74,7 @@ def value_labels(result, name: str) -> list[str]:
 
 def criterion_name(label: str) -> str | None:
     """The canonical criterion a label names (``standard`` / ``expected`` / ``surrogate``), else None."""
-    from ecjax import criterion as crit
+    from ecjax import criterion_names as crit
 
     low = str(label).strip().lower()
     if low in CRITERION_COLORS:

@@ -219,7 +219,7 @@ def method_labels(r: SweepResult, by: str) -> np.ndarray:
     if by not in r.grid.names:
         raise ValueError(f"argument 'by': no axis '{by}'; axes are {list(r.grid.names)}")
     if by == "criterion":
-        from ecjax.criterion import NAMES, criterion_index
+        from ecjax.criterion_names import NAMES, criterion_index
 
         col = r.axis_column(by)
         return np.asarray([NAMES[criterion_index(c if isinstance(c, str) else int(c))] for c in col], object)
@@ -342,7 +342,7 @@ def score_matrix(results: Any, metric: str | None = None, **kwargs: Any) -> dict
 
 def _where_value(name: str, value: Any) -> Any:
     if name == "criterion":  # a name, an alias or an index: the index matches both kinds of table
-        from ecjax.criterion import criterion_index
+        from ecjax.criterion_names import criterion_index
 
         return criterion_index(int(value) if isinstance(value, str) and value.isdigit() else value)
     return value
@@ -354,7 +354,7 @@ def resolve_method(scores: Scores | Mapping[str, np.ndarray], by: str, value: An
     labels = scores.methods if isinstance(scores, Scores) else list(scores)
     text = str(value).strip()
     if by == "criterion":
-        from ecjax.criterion import NAMES, criterion_index
+        from ecjax.criterion_names import NAMES, criterion_index
 
         try:
             label = NAMES[criterion_index(int(text) if text.lstrip("-").isdigit() else text)]

@@ -8,7 +8,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
-from ecjax import criterion as crit
+from ecjax import criterion_names as crit
 from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps.grid import Grid
 
@@ -208,7 +208,7 @@ class SweepResult:
         episode) are left out; ``<metric>_n`` then says how many values remained.  Default metrics:
         every scalar and curve.
         """
-        from scipy import stats  # optional dependency of the summary only
+        from ecjax.sweeps.stats import ci
 
         metrics = metrics or [k for k in self.metrics if k in self.scalar_metrics or k in self.curve_metrics]
         values = {m: self.value(m, at) for m in metrics}
@@ -223,12 +223,10 @@ class SweepResult:
                 x = np.asarray(values[m][idx], float).reshape(len(idx), -1)
                 for j in range(x.shape[1]):
                     col = m if x.shape[1] == 1 else f"{m}[{j}]"
-                    xj = x[:, j][np.isfinite(x[:, j])]
-                    row[col] = float(xj.mean()) if xj.size else float("nan")
-                    row[f"{col}_ci"] = (float(stats.t.ppf(0.5 + level / 2, xj.size - 1) * stats.sem(xj))
-                                        if xj.size > 1 else float("nan"))
-                    if xj.size != len(idx):
-                        row[f"{col}_n"] = int(xj.size)
+                    row[col], row[f"{col}_ci"] = ci(x[:, j], level)
+                    finite = int(np.isfinite(x[:, j]).sum())
+                    if finite != len(idx):
+                        row[f"{col}_n"] = finite
             rows.append(row)
         return pd.DataFrame(rows)
 

@@ -5,16 +5,21 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 
-def ci90(x: np.ndarray) -> tuple[float, float]:
-    """``(mean, half-width of the 90% t-interval)`` of the finite values of ``x`` (NaN half-width if < 2)."""
+def ci(x: np.ndarray, level: float = 0.9) -> tuple[float, float]:
+    """``(mean, half-width of the level t-interval)`` of the finite values of ``x`` (NaN half-width if < 2)."""
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
     if x.size < 2:
         return float(np.mean(x)) if x.size else float("nan"), float("nan")
-    return float(x.mean()), _t_quantile(0.9, x.size - 1) * float(x.std(ddof=1)) / float(np.sqrt(x.size))
+    return float(x.mean()), _t_quantile(float(level), x.size - 1) * float(x.std(ddof=1)) / float(np.sqrt(x.size))
+
+
+def ci90(x: np.ndarray) -> tuple[float, float]:
+    """:func:`ci` at 90%."""
+    return ci(x, 0.9)
 
 
 def band(curves: np.ndarray, level: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
@@ -29,6 +34,7 @@ def band(curves: np.ndarray, level: float = 0.9) -> tuple[np.ndarray, np.ndarray
 
 @functools.lru_cache(maxsize=1024)
 def _t_quantile(level: float, dof: int) -> float:
-    """The two-sided ``level`` quantile of Student's t (scipy's ppf costs a millisecond a call, and a figure of a
-    hundred lines asks for the same few thousands of times)."""
-    return float(stats.t.ppf(0.5 + level / 2, dof))
+    """The two-sided ``level`` quantile of Student's t: ``scipy.stats.t.ppf``'s own function, without importing
+    ``scipy.stats`` (1-2 s of ``ecjax plot``'s start); cached, as a figure of a hundred lines asks for the same
+    few quantiles thousands of times (a millisecond a call)."""
+    return float(special.stdtrit(dof, 0.5 + level / 2))

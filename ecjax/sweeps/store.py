@@ -33,13 +33,11 @@ import tempfile
 from pathlib import Path, PurePosixPath
 from typing import Any, Callable, Mapping, Sequence
 
-import jax
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ecjax import host
 from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps.grid import Axis, Grid, from_description
 from ecjax.sweeps.result import SweepResult
@@ -77,6 +75,10 @@ def git_commit(path: str | os.PathLike = ".") -> dict[str, Any]:
 
 
 def device_info() -> dict[str, Any]:
+    import jax  # here, where results are written: reading them (ecjax show, plot, report) does not start JAX
+
+    from ecjax import host
+
     devs = jax.devices()
     return {
         "platform": devs[0].platform,
