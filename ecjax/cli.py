@@ -403,7 +403,10 @@ def show_metrics(res, asked: list[str] | None) -> list[str]:
 
 
 def cmd_show(args) -> int:
+    from ecjax.sweeps.stats import check_level
+
     res = _result(args.results)
+    check_level(args.level, "--level")
     metrics = show_metrics(res, args.metrics)
     summary = res.summary(metrics, level=args.level, at=args.at)
     by = list(res.grid.names)

@@ -99,6 +99,18 @@ def test_show_and_plot(swept, capsys):
     assert (swept / "s" / "plot.png").stat().st_size > 1000
 
 
+def test_reading_commands_refuse_a_bad_level_and_another_file_type_in_one_line(swept, tmp_path, capsys):
+    # show printed means without intervals at level 1 or nan, and plot wrote PNG bytes under any name
+    s = str(swept / "s")
+    for argv, match in [(["show", s, "--level", "1"], "argument --level"), (["show", s, "--level", "nan"], "--level"),
+                        (["show", s, "--level", "0"], "--level"), (["plot", s, "--out", str(tmp_path / "p.pdf")],
+                        "write a .png"), (["report", s, "--out", str(tmp_path / "r.png")], "write a .html")]:
+        assert cli.main(argv) == 2, argv
+        captured = capsys.readouterr()
+        assert match in captured.err and captured.err.count("\n") == 1 and not captured.out, (argv, captured)
+    assert not list(tmp_path.iterdir())
+
+
 READS = """
 import json, sys
 from ecjax import cli

@@ -151,6 +151,9 @@ def test_summary_gives_mean_and_confidence_interval():
     for level in (0.5, 0.9, 0.99):  # scipy's own t interval (the summary asks scipy.special for the quantile)
         want = scipy.stats.t.ppf(0.5 + level / 2, x.size - 1) * scipy.stats.sem(x)
         np.testing.assert_allclose(res.summary(["final"], level=level)["final_ci"][1], want, rtol=1e-13)
+    for level in (1.0, 0.0, float("nan"), True, "0.9"):  # inf, NaN or no interval before, shown as one
+        with pytest.raises(ValueError, match="argument 'level' must lie strictly between 0 and 1"):
+            res.summary(["final"], level=level)
 
 
 def test_batch_size_is_checked_and_never_changes_results():

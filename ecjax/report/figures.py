@@ -209,13 +209,6 @@ def interval(curves: np.ndarray, level: float = 0.9) -> tuple[np.ndarray, np.nda
     return np.asarray(m, float), np.asarray(h, float)
 
 
-def check_level(level: float) -> float:
-    """A confidence level strictly between 0 and 1, as a float; else one line naming ``level``."""
-    if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0.0 < float(level) < 1.0:
-        raise ValueError(f"argument 'level' must lie strictly between 0 and 1 (e.g. 0.9); got {level!r}")
-    return float(level)
-
-
 # -------------------------------------------------------------------------------------------- metrics
 @dataclasses.dataclass(frozen=True)
 class Row:
@@ -359,6 +352,8 @@ def draw_curves(ax, result, row: Row | str, *, hue: str | None = "auto", level: 
     ``result.select(alpha=0.3)``); rows of several grid points are never averaged.  ``labels`` maps a hue
     value's text (``"expected"``) to the legend's (``"Expected α-DDQN"``); ``suffix`` is appended to it.
     """
+    from ecjax.sweeps.stats import check_level
+
     level = check_level(level)
     if isinstance(row, str):
         rows, _ = plot_rows(result, [row])
@@ -507,6 +502,8 @@ def curves_figure(result, metrics: Sequence[str] | None = None, panels: str | Se
     are ``fig.axes[:rows * cols]`` in row-major order; ``fig.ecjax`` records the layout (rows, panel
     titles, hue, level, seed counts, what was skipped).
     """
+    from ecjax.sweeps.stats import check_level
+
     level = check_level(level)
     hue = default_hue(result) if hue == "auto" else hue
     if hue is not None and hue not in result.grid.names:
@@ -654,8 +651,12 @@ def load_dir(path: str | os.PathLike):
 
 
 def out_path(out: str | None, folder: str, default: str, what: str = "--out") -> Path:
-    """Where a command writes: ``out``, or ``folder/default``; refuses a parent folder that does not exist."""
+    """Where a command writes: ``out``, or ``folder/default``; refuses a parent folder that does not exist, and
+    a file type other than ``default``'s (the bytes written are of that type whatever the name says)."""
     path = Path(out) if out else Path(folder) / default
+    suffix = Path(default).suffix
+    if path.suffix.lower() != suffix:
+        raise ValueError(f"argument {what}: write a {suffix} file; got {str(path)!r}")
     if not path.parent.is_dir():
         raise ValueError(f"argument {what}: folder {path.parent} does not exist")
     return path

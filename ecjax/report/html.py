@@ -140,13 +140,15 @@ def provenance_rows(meta: dict, timing: dict) -> list[list[Any]]:
 
 def report(result_or_dir, *, level: float = 0.9, title: str | None = None) -> str:
     """The HTML page of a sweep (a :class:`~ecjax.sweeps.result.SweepResult` or a results folder)."""
+    from ecjax.sweeps.stats import check_level
+
+    level = check_level(level)
     folder = None
     if isinstance(result_or_dir, (str, Path)):
         folder = Path(result_or_dir)
         result = figures.load_dir(folder)
     else:
         result = result_or_dir
-    level = figures.check_level(level)
     meta = dict(result.metadata)
     name = title or result.name or (folder.name if folder else "sweep")
     parts = [f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_e(name)} · ecjax report</title>"

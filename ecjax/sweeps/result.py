@@ -208,8 +208,9 @@ class SweepResult:
         episode) are left out; ``<metric>_n`` then says how many values remained.  Default metrics:
         every scalar and curve.
         """
-        from ecjax.sweeps.stats import ci
+        from ecjax.sweeps.stats import check_level, ci
 
+        level = check_level(level)
         metrics = metrics or [k for k in self.metrics if k in self.scalar_metrics or k in self.curve_metrics]
         values = {m: self.value(m, at) for m in metrics}
         ids = {n: self.axis_column(n) for n in self.grid.names}
