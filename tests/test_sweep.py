@@ -211,6 +211,9 @@ def test_a_saved_sweep_loads_back_as_a_sweep_result(tmp_path):
     assert sorted(back.curve_metrics) == ["beta_curve", "curve"]  # "table" and "steps" are not curves
     np.testing.assert_array_equal(back.value("curve", at=30), res.metrics["curve"][:, 3])
     np.testing.assert_allclose(back.value("curve", at="last:2"), res.metrics["curve"][:, 2:].mean(1))
+    np.testing.assert_allclose(back.value("curve", at="last:4"), res.metrics["curve"].mean(1))
+    with pytest.raises(ValueError, match="'last:5' averages 5 points; metric 'curve' has 4"):  # was the mean of 4
+        back.value("curve", at="last:5")
     with pytest.raises(ValueError, match="'table' is a table"):
         back.value("table")
     with pytest.raises(ValueError, match="no point at step 5"):

@@ -183,6 +183,9 @@ class SweepResult:
             return _stack([r[-1] for r in rows])
         if isinstance(at, str) and at.startswith("last:"):
             k = _positive(at[5:], "at")
+            points = min((r.shape[0] for r in rows), default=k)
+            if k > points:  # the mean of fewer points than asked for, under the label of k
+                raise ValueError(f"argument 'at': 'last:{k}' averages {k} points; metric '{name}' has {points}")
             return _stack([_nanmean(r[-k:]) for r in rows])
         if isinstance(at, (int, np.integer)) and not isinstance(at, bool):
             steps = self.steps(name)
