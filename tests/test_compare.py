@@ -171,6 +171,23 @@ def test_probability_of_improvement_is_rliables(folders):
     np.testing.assert_allclose(cis[0], cis[1])
 
 
+def test_iqm_is_rliables_bit_for_bit_and_so_are_the_bootstrapped_intervals():
+    lib, rl_metrics = stats._rliable()
+    rng = np.random.default_rng(4)
+    for runs in (1, 2, 3, 4, 7, 10, 33):  # every remainder of the 25% cut, ties, one run, several tasks
+        for tasks in (1, 3):
+            x = rng.normal(size=(runs, tasks)) * 10.0 ** rng.uniform(-3, 3, (1, tasks))
+            for y in (x, np.round(x)):
+                assert stats.iqm(y) == rl_metrics.aggregate_iqm(y)
+    x = rng.normal(size=(20, 2))
+    cis = []
+    for f in (stats.iqm, rl_metrics.aggregate_iqm):
+        with stats._global_seed(6):
+            cis.append(lib.get_interval_estimates({"k": x}, f, reps=200))
+    assert cis[0][0]["k"] == cis[1][0]["k"]
+    np.testing.assert_array_equal(cis[0][1]["k"], cis[1][1]["k"])
+
+
 def test_bootstrap_is_reproducible_and_leaves_the_global_rng_alone(folders):
     s = stats.score_matrix(load(folders["small"]), where={"alpha": 0.3})
     np.random.seed(123)

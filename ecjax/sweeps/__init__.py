@@ -11,6 +11,13 @@ from ecjax.sweeps.result import SweepResult
 from ecjax.sweeps.resume import DamagedChunkWarning
 from ecjax.sweeps.store import check_writable, from_table, load, load_table, provenance, save, verify, write_manifest
 
+__all__ = [
+    "Axis", "Grid", "Zip", "axis", "grid", "zipped", "point_hash",
+    "SweepResult", "sweep", "agent_keys", "save", "load", "load_table", "from_table", "provenance", "verify",
+    "write_manifest",
+    "check_writable", "DamagedChunkWarning",
+]
+
 _LAZY = ("sweep", "agent_keys")  # ecjax.sweeps.runner's: it imports JAX, which reading results does not need
 
 
@@ -24,10 +31,3 @@ def __getattr__(name: str):
 
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
-
-__all__ = [
-    "Axis", "Grid", "Zip", "axis", "grid", "zipped", "point_hash",
-    "SweepResult", "sweep", "agent_keys", "save", "load", "load_table", "from_table", "provenance", "verify",
-    "write_manifest",
-    "check_writable", "DamagedChunkWarning",
-]
