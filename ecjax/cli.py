@@ -150,6 +150,17 @@ def _key_value(text: str, what: str) -> tuple[str, str]:
     return k.strip(), v
 
 
+def _flag_pairs(items: list[str] | None, flag: str) -> dict[str, str]:
+    """``{key: value}`` of a repeated ``KEY=VALUE`` flag; a key given twice is refused (the first was dropped)."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        k, v = _key_value(item, flag)
+        if k in out:
+            raise ValueError(f"argument {flag}: '{k}' is given twice ({out[k]!r} and {v!r}); give it once")
+        out[k] = v
+    return out
+
+
 def resolve(args) -> dict[str, Any]:
     """The sweep's spec from the config file and the command line: experiment, settings, grid, seeds."""
     spec: dict[str, Any] = {}
@@ -169,8 +180,7 @@ def resolve(args) -> dict[str, Any]:
     if experiment not in EXPERIMENTS:
         raise ValueError(f"argument EXPERIMENT must be one of {sorted(EXPERIMENTS)}; got {experiment!r}")
     settings = dict(spec.get("config", {}))
-    for item in args.set or []:
-        k, v = _key_value(item, "--set")
+    for k, v in _flag_pairs(args.set, "--set").items():
         settings[k] = _value(v)
     valid = EXPERIMENTS[experiment].keys()
     unknown = sorted(set(settings) - set(valid))
@@ -178,8 +188,7 @@ def resolve(args) -> dict[str, Any]:
         raise ValueError(f"argument --set / [config]: experiment '{experiment}' has no key(s) {unknown}; valid keys: "
                          f"{', '.join(valid)} (ecjax list {experiment}: their types, defaults and docs)")
     grid_spec = {k: parse_axis(k, v) for k, v in spec.get("grid", {}).items()}
-    for item in args.grid or []:
-        k, v = _key_value(item, "--grid")
+    for k, v in _flag_pairs(args.grid, "--grid").items():
         grid_spec[k] = parse_axis(k, v)
     keep = [k for item in (args.keep or []) for k in item.split(",") if k] if args.keep else list(spec.get("keep", []))
     seeds = args.seeds if args.seeds is not None else spec.get("seeds", 1)

@@ -29,6 +29,7 @@ V = jnp.zeros(3)
 CLIFF, LAYOUT = cliff.t_cliff_walking()
 QCFG = ql.qlearning_config(CLIFF, num_steps=1000, eval_every=500, max_episodes=2)
 PI_CLIFF = np.asarray(QCFG.pi0)
+QCFG32 = ql.qlearning_config(cliff.t_cliff_walking(dtype=np.float32)[0], num_steps=1000, eval_every=500)
 DCFG = ddqn.ddqn_config("CartPole-v1", num_steps=400, eval_every=200, learning_starts=100, buffer_size=400)
 toy = lambda c, k: jax.random.uniform(k)
 
@@ -126,6 +127,13 @@ CASES = [
  ("sweep pi0", lambda: sweep(ql.train, QCFG, grid(pi0=[np.full(PI_CLIFF.shape, 0.5)]), seeds=2), "pi0"),
  # an integer leaf takes integers (1.5 and 0.99 ran as 1 and 0 before) or the criterion's names
  ("sweep criterion float", lambda: sweep(ql.train, QCFG, grid(criterion=[1.5, 0.99]), seeds=2), "criterion"),
+ # a point given twice: one config's agents, counted as twice the seeds by a summary over the axis (ran before)
+ ("sweep point twice", lambda: sweep(ql.train, QCFG, grid(alpha=[0.1, 0.3, 0.1]), seeds=2), "alpha"),
+ ("sweep one float32 twice", lambda: sweep(ql.train, QCFG32, grid(lr=[0.1, 0.1000000001]), seeds=2), "lr"),
+ ("sweep zipped point twice", lambda: sweep(ql.train, QCFG, grid(zipped(alpha=[0.1, 0.1], lr=[0.5, 0.5])), seeds=2),
+  "alpha"),
+ ("sweep criterion alias twice", lambda: sweep(ql.train, QCFG, grid(criterion=["ddqn", "standard"]), seeds=2),
+  "criterion"),
  ("sweep criterion name", lambda: sweep(ql.train, QCFG, grid(criterion=["greedy"]), seeds=2), "criterion"),
  ("sweep int leaf float", lambda: sweep(ddqn.train, DCFG, grid(target_period=[10.5]), seeds=2), "target_period"),
  ("sweep static int float", lambda: sweep(ql.train, QCFG, grid(max_episodes=[2.5]), seeds=2), "max_episodes"),

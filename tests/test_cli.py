@@ -138,6 +138,10 @@ def test_reading_results_starts_neither_jax_nor_scipy_stats(swept, tmp_path):
     (["sweep", "cliff-qlearning", "--grid", "alpha=0:1:x"], "start:stop:count"),
     (["sweep", "cliff-qlearning", "--grid", "alpha=0,2"], "alpha"),
     (["sweep", "cliff-qlearning", "--grid", "gamma_typo=1,2"], "gamma_typo"),
+    # the first of two values dropped, or one grid point run twice and counted as twice the seeds (ran before)
+    (["sweep", "cliff-qlearning", "--grid", "alpha=0.1", "--grid", "alpha=0.2"], "'alpha' is given twice"),
+    (["sweep", "cliff-qlearning", "--set", "lr=0.1", "--set", "lr=0.2"], "'lr' is given twice"),
+    (["sweep", "cliff-qlearning", "--grid", "alpha=0.1,0.3,0.1"], "one point twice, at positions 0 and 2"),
     (["sweep", "cliff-qlearning", "--set", "lr"], "--set"),
     (["sweep", "cliff-qlearning", "--seeds", "0"], "--seeds"),
     (["sweep", "cliff-qlearning", "--budget", "lots"], "memory_budget"),

@@ -198,8 +198,29 @@ def _prepare_axis(config: Any, a: Axis) -> Axis:
 
 
 def prepare(config: Any, grid: Grid) -> Grid:
-    """The grid with each axis' values made its field's type (see the module docstring)."""
-    return Grid(tuple(tuple(_prepare_axis(config, a) for a in block) for block in grid.blocks))
+    """The grid with each axis' values made its field's type (see the module docstring); refuses a grid point
+    given twice (:func:`_check_distinct`)."""
+    g = Grid(tuple(tuple(_prepare_axis(config, a) for a in block) for block in grid.blocks))
+    for block in g.blocks:
+        _check_distinct(config, block)
+    return g
+
+
+def _check_distinct(config: Any, block: tuple[Axis, ...]) -> None:
+    """Refuses a block (an axis, or axes zipped together) whose points repeat, as the fields hold them (0.1 and
+    0.1000000001 are one float32; ``"expected"`` and 1 one criterion): the two points would be one config, whose
+    agents a summary over the axis' values would count as twice the seeds."""
+    held = [np.asarray(a.values) if is_static(config, a.name)
+            else np.asarray(a.values, np.dtype(jnp.asarray(get(config, a.name)).dtype)) for a in block]
+    seen: dict[tuple[bytes, ...], int] = {}
+    for i in range(len(block[0])):
+        j = seen.setdefault(tuple(h[i].tobytes() for h in held), i)
+        if j != i:
+            shown = lambda a, k: a.labels[k] if a.labels is not None else _shown(np.asarray(a.values[k]))
+            what = ("axis " if len(block) == 1 else "axes ") + " and ".join(f"'{a.name}'" for a in block)
+            given = "; ".join(f"{a.name} {shown(a, j)} and {shown(a, i)}" for a in block)
+            raise ValueError(f"grid {what}: one point twice, at positions {j} and {i} ({given}: one value "
+                             "as the config holds it); its agents would be counted twice: give each point once")
 
 
 def _with(config: Any, names: list[str], values: list[Any]) -> Any:
