@@ -140,6 +140,9 @@ def test_iqm_is_rliables_trimmed_mean_and_a_shifted_method_is_above(folders):
         assert (agg.at[m, "runs"], agg.at[m, "tasks"]) == (SEEDS, 1)
     assert agg.at["expected", "iqm_lo"] > agg.at["standard", "iqm_hi"]  # 3 σ apart: the intervals separate
     assert agg.at["expected", "iqm"] - agg.at["standard", "iqm"] == pytest.approx(3.0, abs=1.2)
+    for gap in (float("nan"), float("inf"), "1", True):  # NaN gaps, or a string read as a number, before
+        with pytest.raises(ValueError, match="argument 'gap' must be a finite number"):
+            stats.aggregate(s, reps=10, gap=gap)
 
 
 def test_improvement_of_a_shifted_method_is_above_one_half(folders):
