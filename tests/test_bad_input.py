@@ -128,6 +128,8 @@ CASES = [
  # an integer leaf takes integers (1.5 and 0.99 ran as 1 and 0 before) or the criterion's names
  ("sweep criterion float", lambda: sweep(ql.train, QCFG, grid(criterion=[1.5, 0.99]), seeds=2), "criterion"),
  # a point given twice: one config's agents, counted as twice the seeds by a summary over the axis (ran before)
+ # two points of one label: summaries group rows by it, so they were read as one point with twice the seeds
+ ("axis labels twice", lambda: axis("alpha", [0.1, 0.3], labels=["low", "low"]), "labels"),
  ("sweep point twice", lambda: sweep(ql.train, QCFG, grid(alpha=[0.1, 0.3, 0.1]), seeds=2), "alpha"),
  ("sweep one float32 twice", lambda: sweep(ql.train, QCFG32, grid(lr=[0.1, 0.1000000001]), seeds=2), "lr"),
  ("sweep zipped point twice", lambda: sweep(ql.train, QCFG, grid(zipped(alpha=[0.1, 0.1], lr=[0.5, 0.5])), seeds=2),

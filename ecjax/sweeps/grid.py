@@ -69,6 +69,10 @@ def axis(name: str, values: Any, labels: Sequence[str] | None = None) -> Axis:
         labels = tuple(str(l) for l in labels)
         if len(labels) != vals.shape[0]:
             raise ValueError(f"argument 'labels': grid axis '{name}' has {vals.shape[0]} values but {len(labels)} labels")
+        twice = sorted({l for l in labels if labels.count(l) > 1})
+        if twice:  # the table names points by their labels: two points of one label would be read as one
+            raise ValueError(f"argument 'labels': grid axis '{name}' gives two values the label(s) {twice}; "
+                             "label each value once")
     return Axis(name, vals, labels)
 
 
