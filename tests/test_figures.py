@@ -218,6 +218,11 @@ def test_axes_not_drawn_are_never_averaged_together(folders):
         figures.curves_figure(res, panels=[])
     with pytest.raises(ValueError, match="alpha"):
         figures.draw_curves(figures.subplots(1, 1)[1][0, 0], res, "v_mix", hue="criterion")
+    # a metric named twice drew its rows twice, and no metric at all said the result had no curves
+    with pytest.raises(ValueError, match=r"argument 'metrics' names \['v_mix'\] twice"):
+        figures.curves_figure(res, metrics=["v_mix", "v_greedy", "v_mix"])
+    with pytest.raises(ValueError, match="argument 'metrics' is empty"):
+        figures.curves_figure(res, metrics=[])
 
 
 def test_the_cliff_study_figure_comes_from_the_shared_module(folders):

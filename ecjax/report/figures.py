@@ -240,6 +240,11 @@ def plot_rows(result, metrics: Sequence[str] | None = None) -> tuple[list[Row], 
     explicit = metrics is not None
     if explicit and (isinstance(metrics, str) or not all(isinstance(m, str) for m in metrics)):
         raise ValueError(f"argument 'metrics' must be a list of metric names; got {metrics!r}")
+    if explicit and not metrics:
+        raise ValueError("argument 'metrics' is empty; give at least one metric (None: every curve)")
+    if explicit and len(set(metrics)) != len(metrics):
+        raise ValueError(f"argument 'metrics' names {sorted({m for m in metrics if metrics.count(m) > 1})} twice; "
+                         "give each metric once")
     names = list(metrics) if explicit else default_metrics(result)
     rows, skipped = [], []
     if not explicit:
