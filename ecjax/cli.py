@@ -406,6 +406,9 @@ def show_metrics(res, asked: list[str] | None) -> list[str]:
             tables = [m for m in bad if m in res.metrics]
             raise ValueError(f"argument --metrics: {bad} " + ("are tables, not curves or scalars; " if tables else
                              "are not metrics; ") + f"choose from {usable}")
+        if len(set(asked)) != len(asked):
+            raise ValueError(f"argument --metrics: {sorted({m for m in asked if asked.count(m) > 1})} named twice; "
+                             "give each metric once")
         return list(asked)
     steps = set(res.curves.values())
     return [k for k in usable if k not in steps]

@@ -85,7 +85,7 @@ def test_show_reads_curves_at_a_point_and_refuses_tables(swept, capsys):
     out = capsys.readouterr().out
     assert "v_greedy (curve)" in out and "curves at step 1000" in out and "expected" in out
     for argv, match in ((["--metrics", "q"], "tables"), (["--at", "last:0"], "last:K"), (["--at", "7"], "step 7"),
-                        (["--metrics", "nope"], "not metrics")):
+                        (["--metrics", "nope"], "not metrics"), (["--metrics", "v_mix", "v_mix"], "named twice")):
         assert cli.main(["show", str(swept / "s"), *argv]) == 2
         err = capsys.readouterr().err
         assert match in err and err.count("\n") == 1, err

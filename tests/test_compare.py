@@ -306,6 +306,8 @@ def test_compare_baseline_by_alias_index_or_name_and_one_folder_is_raw(folders, 
     (["{small}", "--level", "95"], "argument --level must lie in (0, 1)"),
     (["/nonexistent/folder"], "argument RESULTS_DIR: /nonexistent/folder is not a folder"),
     (["{small}", "--figure", "out.pdf"], "argument --figure: write a .png file"),
+    # the first value was dropped: compared the second's rows alone
+    (["{small}", "--where", "alpha=0.1", "--where", "alpha=0.3"], "argument --where: 'alpha' is given twice"),
 ])
 def test_compare_bad_input_is_one_line_and_exit_2(folders, capsys, argv, message):
     code, out, err = _cli(capsys, *[a.format(**folders) for a in argv], "--reps" if "--reps" not in argv else "--seed",

@@ -82,6 +82,8 @@ def _where(items: list[str] | None) -> dict[str, Any]:
     out = {}
     for item in items or []:
         k, v = _pair(item, "--where")
+        if k in out:  # one value per axis: the first was dropped
+            raise ValueError(f"argument --where: '{k}' is given twice; give each axis once")
         try:
             out[k] = json.loads(v)
         except json.JSONDecodeError:
