@@ -448,7 +448,8 @@ def aggregate(scores: Mapping[str, np.ndarray], *, reps: int = 2000, seed: int =
     _check_options(reps, seed, level)
     if gap is not None and (isinstance(gap, bool) or not isinstance(gap, (int, float, np.integer, np.floating))
                             or not np.isfinite(gap)):
-        raise ValueError(f"argument 'gap' must be a finite number (the optimality gap's threshold) or None; got {gap!r}")
+        raise ValueError(f"argument 'gap' must be a finite number (the optimality gap's threshold) or None; "
+                         f"got {gap!r}")
     lib, metrics = _rliable()
     names = ["iqm", "mean", "median"]
     fns = [iqm, metrics.aggregate_mean, metrics.aggregate_median]
