@@ -160,6 +160,10 @@ CASES = [
  ("sweep split_axes", lambda: sweep(ql.train, QCFG, grid(criterion=[0, 1]), seeds=2, split_axes=["lr"]), "split_axes"),
  ("sweep common_random_numbers", lambda: sweep(ql.train, QCFG, grid(criterion=[0, 1]), seeds=2, common_random_numbers=["lr"]), "common_random_numbers"),
  ("sweep step_axes", lambda: sweep(toy, None, None, seeds=2, step_axes={"curve": 5}), "step_axes"),
+ # a misspelt curve's steps were dropped, and steps of another length drawn against the wrong points (ran before)
+ ("sweep step_axes unknown", lambda: sweep(ql.train, QCFG, None, seeds=2, step_axes={"v_greedi": [0, 500, 1000]}),
+  "step_axes"),
+ ("sweep step_axes length", lambda: sweep(ql.train, QCFG, None, seeds=2, step_axes={"v_greedy": [0, 1]}), "step_axes"),
  ("sweep resume is a file", lambda: (open("f", "w").close(), sweep(toy, None, None, seeds=2, resume="f")), "resume"),
  ("sweep progress type", lambda: sweep(toy, None, None, seeds=2, progress="yes"), "progress"),
  ("save name", lambda: save(sweep(toy, None, None, seeds=2), "../up", root="."), "name"),

@@ -185,6 +185,21 @@ def _split_agents(metrics: dict[str, np.ndarray], skeleton: Any) -> dict[str, An
     return agents_of.unflatten(skeleton, flat)
 
 
+def _check_step_axes(step_axes: Mapping[str, Any] | None, groups: list[_Group]) -> None:
+    """Each step axis names a metric the run returns, with as many points as it has steps (known from the
+    traced outputs, before any run): a misspelt name was dropped, and a wrong length drawn against the wrong steps."""
+    for name, steps in (step_axes or {}).items():
+        if name not in groups[0].outputs:
+            raise ValueError(f"argument 'step_axes': '{name}' is not a metric of this run; its metrics are "
+                             f"{sorted(groups[0].outputs)}")
+        for g in groups:
+            shape = g.outputs[name].shape
+            if not shape or shape[0] != len(steps):
+                has = f"{shape[0]} points" if shape else "no points (a scalar)"
+                raise ValueError(f"argument 'step_axes': '{name}' is given {len(steps)} steps but has {has}"
+                                 + (f" where {g.label}" if g.label else ""))
+
+
 def _allocate(groups: list[_Group], N: int) -> dict[str, np.ndarray]:
     """The result arrays, filled chunk by chunk: ``[N, ...]``, or ``[N]`` of arrays where static axes
     change a metric's shape."""
@@ -318,6 +333,7 @@ def sweep(
     one = _agent_fn(run, keep)
     bar = Progress(N, name or "sweep", show=distributed.is_writer()) if progress else None
     groups = _groups(config, rows, static_names, traced_names, one, bar)
+    _check_step_axes(step_axes, groups)
     skeleton = _agent_skeleton(groups) if keep else None
     host = _host_bytes(groups, g, N)
     memory.check_host("the sweep's rows and results", host, budget, N)
