@@ -220,6 +220,8 @@ def test_a_saved_sweep_loads_back_as_a_sweep_result(tmp_path):
         back.value("curve", at=5)
     long = back.to_long()
     assert len(long) == len(res) * 4 * (1 + 2) and set(long["step"]) == {0.0, 10.0, 20.0, 30.0}
+    with pytest.raises(ValueError, match=r"argument 'metrics' names \['curve'\] twice"):  # each row twice before
+        back.to_long(["curve", "curve"])
     sel = back.select(alpha=0.1234564, lr=2.0, seed=1)
     assert len(sel) == 1 and sel.metrics["final"][0] == res.select(alpha=0.1234564, lr=2.0, seed=1).metrics["final"][0]
     assert back.metadata["name"] == "r" and back.metadata["versions"]["jax"]

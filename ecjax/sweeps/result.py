@@ -242,6 +242,9 @@ class SweepResult:
         grid; 0 for plain curves) and ``value``.  ``to_long().to_csv(path)`` for other tools.
         """
         metrics = self.curve_metrics if metrics is None else metrics
+        if len(set(metrics)) != len(metrics):  # each of its rows twice: counted twice by whatever reads the table
+            raise ValueError(f"argument 'metrics' names {sorted({m for m in metrics if metrics.count(m) > 1})} twice; "
+                             "give each curve once")
         ids = self.id_columns()
         parts = []
         for m in metrics:
