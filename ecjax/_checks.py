@@ -10,14 +10,15 @@ grid point before it compiles).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
-import jax
 import numpy as np
 
 
 def is_concrete(*xs: Any) -> bool:
     """True when none of the leaves of ``xs`` is a tracer."""
+    import jax  # here: the checks that read results (repeated) run without JAX
+
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(xs))
 
 
@@ -121,3 +122,9 @@ def check_scalars(obj: Any, names: tuple[str, ...]) -> None:
         shape = np.shape(getattr(obj, name))
         if shape != ():
             raise ValueError(f"argument '{name}' must be a scalar; got shape {shape}")
+
+
+def repeated(items: Sequence[Any]) -> list:
+    """The items given more than once, sorted (empty when each is given once)."""
+    items = list(items)
+    return sorted({x for x in items if items.count(x) > 1})

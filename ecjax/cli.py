@@ -40,6 +40,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ecjax import _checks
+
 
 # ------------------------------------------------------------------------------------------ registry
 def _cliff_qlearning(settings: dict[str, Any]):
@@ -406,9 +408,8 @@ def show_metrics(res, asked: list[str] | None) -> list[str]:
             tables = [m for m in bad if m in res.metrics]
             raise ValueError(f"argument --metrics: {bad} " + ("are tables, not curves or scalars; " if tables else
                              "are not metrics; ") + f"choose from {usable}")
-        if len(set(asked)) != len(asked):
-            raise ValueError(f"argument --metrics: {sorted({m for m in asked if asked.count(m) > 1})} named twice; "
-                             "give each metric once")
+        if _checks.repeated(asked):
+            raise ValueError(f"argument --metrics: {_checks.repeated(asked)} named twice; give each metric once")
         return list(asked)
     steps = set(res.curves.values())
     return [k for k in usable if k not in steps]

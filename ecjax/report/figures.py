@@ -38,6 +38,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ecjax import _checks
+
 #: The fixed colour of each criterion, by name, in every figure (the studies' colours).
 CRITERION_COLORS = {"standard": "#7f7f7f", "expected": "#1f77b4", "surrogate": "#ff7f0e"}
 #: Colour-blind-safe categorical palette (Okabe & Ito), for hue axes other than the criterion.
@@ -242,9 +244,8 @@ def plot_rows(result, metrics: Sequence[str] | None = None) -> tuple[list[Row], 
         raise ValueError(f"argument 'metrics' must be a list of metric names; got {metrics!r}")
     if explicit and not metrics:
         raise ValueError("argument 'metrics' is empty; give at least one metric (None: every curve)")
-    if explicit and len(set(metrics)) != len(metrics):
-        raise ValueError(f"argument 'metrics' names {sorted({m for m in metrics if metrics.count(m) > 1})} twice; "
-                         "give each metric once")
+    if explicit and _checks.repeated(metrics):
+        raise ValueError(f"argument 'metrics' names {_checks.repeated(metrics)} twice; give each metric once")
     names = list(metrics) if explicit else default_metrics(result)
     rows, skipped = [], []
     if not explicit:

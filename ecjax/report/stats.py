@@ -33,6 +33,7 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from ecjax import _checks
 from ecjax.sweeps.result import SweepResult
 
 #: The learners' main return, in order of preference: the deep learners' test return, the tabular
@@ -156,7 +157,7 @@ def _tasks(results: Any) -> list[tuple[str, SweepResult]]:
     elif isinstance(results, Sequence) and not isinstance(results, str):
         items = [((r.name or f"task{i}") if isinstance(r, SweepResult) else str(i), r) for i, r in enumerate(results)]
         names = [n for n, _ in items]
-        dup = sorted({n for n in names if names.count(n) > 1})
+        dup = _checks.repeated(names)
         if dup:
             raise ValueError(f"argument 'results': several results are named {dup}; pass {{task name: result}}")
     else:

@@ -26,6 +26,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from ecjax import _checks
+
 _ATTR = "__ecjax_state__"
 #: The output name under which a sweep carries the kept parts through its chunks, devices and resume files.
 KEY = "__agents__"
@@ -139,8 +141,8 @@ def unflatten(skeleton: Any, flat: Mapping[str, np.ndarray]) -> Any:
 def check_names(skeleton: Any) -> None:
     """Refuses a state whose dotted leaf names collide (a key holding a '.'), before any work."""
     names = [".".join(p) for p, _ in leaves(skeleton)]
-    if len(set(names)) != len(names):
-        dup = sorted({n for n in names if names.count(n) > 1})
+    dup = _checks.repeated(names)
+    if dup:
         raise ValueError(f"argument 'keep': the kept parts' leaf names {dup[:3]} collide (a key holding '.')")
 
 

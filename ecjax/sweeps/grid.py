@@ -17,6 +17,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ecjax import _checks
+
 
 @dataclasses.dataclass(frozen=True)
 class Axis:
@@ -69,7 +71,7 @@ def axis(name: str, values: Any, labels: Sequence[str] | None = None) -> Axis:
         labels = tuple(str(l) for l in labels)
         if len(labels) != vals.shape[0]:
             raise ValueError(f"argument 'labels': grid axis '{name}' has {vals.shape[0]} values but {len(labels)} labels")
-        twice = sorted({l for l in labels if labels.count(l) > 1})
+        twice = _checks.repeated(labels)
         if twice:  # the table names points by their labels: two points of one label would be read as one
             raise ValueError(f"argument 'labels': grid axis '{name}' gives two values the label(s) {twice}; "
                              "label each value once")
@@ -160,9 +162,9 @@ def grid(*blocks: Axis | Zip, **axes: Any) -> Grid:
             raise ValueError(f"grid() takes Axis or zipped(...) positionally; got {type(b).__name__}")
     out += [(axis(n, v),) for n, v in axes.items()]
     names = [a.name for b in out for a in b]
-    dup = {n for n in names if names.count(n) > 1}
+    dup = _checks.repeated(names)
     if dup:
-        raise ValueError(f"grid axes must have distinct names; repeated: {sorted(dup)}")
+        raise ValueError(f"grid axes must have distinct names; repeated: {dup}")
     return Grid(tuple(out))
 
 

@@ -8,6 +8,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from ecjax import _checks
 from ecjax import criterion_names as crit
 from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps.grid import Grid
@@ -242,9 +243,8 @@ class SweepResult:
         grid; 0 for plain curves) and ``value``.  ``to_long().to_csv(path)`` for other tools.
         """
         metrics = self.curve_metrics if metrics is None else metrics
-        if len(set(metrics)) != len(metrics):  # each of its rows twice: counted twice by whatever reads the table
-            raise ValueError(f"argument 'metrics' names {sorted({m for m in metrics if metrics.count(m) > 1})} twice; "
-                             "give each curve once")
+        if _checks.repeated(metrics):  # each of its rows twice: counted twice by whatever reads the table
+            raise ValueError(f"argument 'metrics' names {_checks.repeated(metrics)} twice; give each curve once")
         ids = self.id_columns()
         parts = []
         for m in metrics:
