@@ -116,6 +116,12 @@ def check_positive_int(name: str, value: Any, minimum: int = 1) -> None:
         raise ValueError(f"argument '{name}' must be an integer >= {minimum}; got {value!r}")
 
 
+def check_seed(seed: Any, name: str = "argument 'seed'") -> None:
+    """A base seed: an integer in [0, 2**32) (``jax.random.key`` takes more, but ecjax's seeds are 32-bit)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
+        raise ValueError(f"{name} must be an integer in [0, 2**32); got {seed!r}")
+
+
 def check_scalars(obj: Any, names: tuple[str, ...]) -> None:
     """Each named field of ``obj`` must be a scalar (``[]``): a hyperparameter, not an array."""
     for name in names:

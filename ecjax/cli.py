@@ -571,6 +571,8 @@ def cmd_eval(args) -> int:
     levels = args.beta if args.beta is not None else [play.default_explore(cfg)]
     for x in levels:  # every level checked before the first is played
         play.check(cfg, agent, x, name="argument --beta")
+    if twice := _checks.repeated(levels):
+        raise ValueError(f"argument --beta gives {[float(x) for x in twice]} twice; give each level once")
     print(f"{args.results} row {args.row} ({label}): {fam.name}, {args.episodes} test episodes per "
           f"{fam.symbol}, seed {args.seed}; mean ± 90% t-interval over episodes")
     for i, x in enumerate(levels):
@@ -590,8 +592,7 @@ def cmd_render(args) -> int:
 
     compilation_cache(args.no_cache)
     _check_counts(args, ("steps",))
-    if not args.fps > 0:
-        raise ValueError(f"argument --fps must be > 0; got {args.fps}")
+    render.check_fps(args.fps, "argument --fps")
     cfg, agent, label = _saved_agent(args.results, args.row)
     fam = play.family(cfg)
     x = args.beta if args.beta is not None else play.default_explore(cfg)
@@ -608,14 +609,13 @@ def cmd_render(args) -> int:
         data = render.image_bytes(_frames(cfg, fam, agent, args, ro), out.suffix, fps=args.fps)
     save_bytes(data, out)
     print(f"{args.results} row {args.row} ({label}): {len(ro['reward'])} steps at {fam.symbol} = {x:g}, score "
-          f"{float(np.sum(ro['reward'])):.4g} -> {out}")
+          f"{float(np.sum(ro['reward'])):.4g} (the sum of its rewards, undiscounted) -> {out}")
     return 0
 
 
 def _check_counts(args, names: tuple[str, ...]) -> None:
     """``--seed`` in [0, 2**32) and the given options positive integers (or unset), before any work."""
-    if not 0 <= args.seed < 2**32:
-        raise ValueError(f"argument --seed must lie in [0, 2**32); got {args.seed}")
+    _checks.check_seed(args.seed, "argument --seed")
     for n in names:
         v = getattr(args, n)
         if v is not None and v < 1:
@@ -685,7 +685,7 @@ def _agent_parsers(sub) -> None:
             e.add_argument("--steps", type=int, default=None, help="at most this many steps (default the time limit)")
             e.add_argument("--out", default=None, help="a .gif or .png (frames) or .html (Brax) file; default "
                            "RESULTS_DIR/render_rowN.gif (.html)")
-            e.add_argument("--fps", type=float, default=8.0, help="GIF frames per second")
+            e.add_argument("--fps", type=float, default=8.0, help="GIF frames per second, in (0, 50]")
         e.set_defaults(fn=fn)
 
 

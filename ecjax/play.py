@@ -23,6 +23,8 @@ from typing import Any, Mapping
 import jax
 import numpy as np
 
+from ecjax import _checks
+
 
 @dataclasses.dataclass(frozen=True)
 class Family:
@@ -62,11 +64,21 @@ def check(config: Any, agent: Mapping[str, Any], explore: Any, name: str = "argu
     if missing:
         raise ValueError(f"argument 'agent' lacks the part(s) {missing} a {fam.name} policy reads; sweep with "
                          f"keep={fam.needs} (ecjax sweep --keep {','.join(fam.needs)})")
-    x = np.asarray(explore, float)
-    if x.ndim != 0 or not 0.0 <= x <= fam.upper:
-        allowed = f"[0, {fam.upper:g}]" if np.isfinite(fam.upper) else ">= 0"
+    x = _number(explore)
+    if not (np.isfinite(x) and 0.0 <= x <= fam.upper):  # σ' = inf would clip every action to a bound
+        allowed = f"[0, {fam.upper:g}]" if np.isfinite(fam.upper) else "[0, inf)"
         raise ValueError(f"{name} ({fam.symbol}) must be a number in {allowed}; got {explore!r}")
     return fam
+
+
+def _number(x: Any) -> float:
+    """``x`` as a float; NaN where it is not one real number (a bool, a string, an array)."""
+    if isinstance(x, (bool, np.bool_, str)) or np.ndim(x) != 0:
+        return np.nan
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return np.nan
 
 
 def evaluate(config: Any, agent: Mapping[str, Any], explore: float, episodes: int = 100, seed: int = 0,
@@ -78,6 +90,7 @@ def evaluate(config: Any, agent: Mapping[str, Any], explore: float, episodes: in
     of the test policy, on the score's scale) and ``optimal`` (v* at the start).
     """
     fam = check(config, agent, explore)
+    _checks.check_seed(seed)
     _check_count("episodes", episodes)
     _check_count("max_steps", max_steps, optional=True)
     key = jax.random.key(seed)
@@ -129,6 +142,7 @@ def rollout(config: Any, agent: Mapping[str, Any], explore: float, seed: int = 0
     states after each step, a pytree of ``[T, ...]``, and ``first``, the reset state), ``reward [T]``.
     """
     fam = check(config, agent, explore)
+    _checks.check_seed(seed)
     _check_count("steps", steps, optional=True)
     key = jax.random.key(seed)
     if fam.name == "ddqn":

@@ -77,12 +77,25 @@ def _upscale(frames: np.ndarray) -> np.ndarray:
     return big
 
 
+def check_fps(fps: Any, name: str = "argument 'fps'") -> None:
+    """GIF frame rates: a GIF's frame delays are whole hundredths of a second, and viewers show delays under
+    two hundredths slower than asked (as 1/10 s), so a rate must lie in (0, 50]."""
+    if isinstance(fps, (bool, np.bool_)) or not isinstance(fps, (int, float, np.integer, np.floating)) or \
+            not 0 < fps <= 50:
+        raise ValueError(f"{name} must be a number of frames per second in (0, 50]; got {fps!r}")
+
+
 def image_bytes(frames: np.ndarray, fmt: str, fps: float = 8.0, max_frames: int = 16) -> bytes:
     """``frames [T, h, w, 3]`` as a GIF (every frame, ``fps`` per second, looping) or a PNG strip (at most
     ``max_frames`` frames, evenly spaced, side by side)."""
     from PIL import Image
 
+    check_fps(fps)
     frames = np.asarray(frames, np.uint8)
+    if frames.ndim != 4 or frames.shape[0] == 0 or frames.shape[-1] != 3:
+        raise ValueError(f"argument 'frames' must be [T, h, w, 3] RGB frames, T >= 1; got shape {frames.shape}")
+    if isinstance(max_frames, bool) or not isinstance(max_frames, (int, np.integer)) or max_frames < 1:
+        raise ValueError(f"argument 'max_frames' must be a positive integer; got {max_frames!r}")
     buf = io.BytesIO()
     if fmt == ".gif":
         imgs = [Image.fromarray(f) for f in frames]

@@ -63,6 +63,16 @@ CASES = [
  ("alpha_optimal pi0 shape", lambda: dp.alpha_optimal(M, 0.1, np.ones((3, 3)) / 3), "pi0"),
  ("alpha_surrogate pi0 not dist", lambda: dp.alpha_surrogate(M, 0.1, np.ones((3, 2))), "pi0"),
  ("mixture_value pi", lambda: dp.mixture_value(M, np.ones((3, 2)), 0.1, PI), "pi"),
+ # each of these was computed before, silently: α outside [0, 1] mixes into no policy, a NaN v0 stopped value
+ # iteration at its first step, a NaN q had a "greedy" action, a π0 that is no distribution gave an L
+ ("mixture alpha range", lambda: dp.mixture(PI, PI, -1.0), "alpha"),
+ ("mixture shapes", lambda: dp.mixture(PI, np.ones((3, 3)) / 3, 0.1), "pi1"),
+ ("mixture_value alpha range", lambda: dp.mixture_value(M, PI, 2.0, PI), "alpha"),
+ ("value_iteration v0 nan", lambda: dp.value_iteration(M, v0=jnp.full(3, jnp.nan)), "v0"),
+ ("greedy_policy q nan", lambda: dp.greedy_policy(jnp.full((3, 2), jnp.nan)), "q"),
+ ("bellman_pi pi not dist", lambda: dp.bellman_pi(M, np.ones((3, 2)), V), "pi"),
+ ("lipschitz pi0 not dist", lambda: dp.lipschitz(M, 3 * PI), "pi0"),
+ ("solve_many none", lambda: dp.solve_many(), "mdps"),
  ("explore_value q shape", lambda: dp.explore_value(jnp.zeros((3, 5)), 0.1, PI), "q"),
  # --- dp: bounds
  ("alpha_bias_bound alpha", lambda: dp.alpha_bias_bound(1.0, 2.0, 0.9), "alpha"),
@@ -73,6 +83,7 @@ CASES = [
  # --- dp: continuous actions
  ("continuous_action_mdp low>high", lambda: sg.continuous_action_mdp(lambda s, a: 0.0, lambda s, a: s, 3, 1.0, -1.0, 0.9), "low"),
  ("action_grid num", lambda: sg.action_grid(-1.0, 1.0, 0), "num"),
+ ("action_grid nan", lambda: sg.action_grid(np.nan, 1.0, 5), "low"),  # was a grid of NaNs
  ("gaussian_box_quadrature_1d sigma", lambda: sg.gaussian_box_quadrature_1d(jnp.zeros(()), -1.0, jnp.asarray(-1.0), jnp.asarray(1.0)), "sigma"),
  ("sigma_optimal sigma", lambda: sg.sigma_optimal(pe.no_improvement_continuous(), sg.action_grid(-8, 8, 5), -1.0), "sigma"),
  ("sigma_optimal num_nodes", lambda: sg.sigma_optimal(pe.no_improvement_continuous(), sg.action_grid(-8, 8, 5), 0.1, num_nodes=0), "num_nodes"),

@@ -319,10 +319,14 @@ def test_render_draws_a_stored_tabular_agent_episode(swept, tmp_path, capsys):
     (["eval", "{d}", "--row", "99"], "argument --row must lie in [0, 17]"),
     (["eval", "{d}", "--row", "0", "--beta", "2"], "argument --beta (β) must be a number in [0, 1]"),
     (["eval", "{d}", "--row", "0", "--episodes", "0"], "argument --episodes must be a positive integer"),
-    (["eval", "{d}", "--row", "0", "--seed", "-1"], "argument --seed must lie in [0, 2**32)"),
+    (["eval", "{d}", "--row", "0", "--seed", "-1"], "argument --seed must be an integer in [0, 2**32)"),
+    (["eval", "{d}", "--row", "0", "--beta", "0.1", "0", "0.1"], "argument --beta gives [0.1] twice"),
+    (["eval", "{d}", "--row", "0", "--beta", "inf"], "argument --beta (β) must be a number in [0, 1]"),
     (["render", "{d}", "--row", "0", "--out", "{t}/x.html"], "must end in one of ['.gif', '.png']"),
     (["render", "{d}", "--row", "0", "--out", "{t}/no/x.gif"], "does not exist"),
-    (["render", "{d}", "--row", "0", "--fps", "0"], "argument --fps must be > 0"),
+    (["render", "{d}", "--row", "0", "--fps", "0"], "argument --fps must be a number of frames per second in (0, 50]"),
+    (["render", "{d}", "--row", "0", "--fps", "inf"], "argument --fps must be a number of frames per second"),
+    (["render", "{d}", "--row", "0", "--fps", "1000"], "in (0, 50]"),  # viewers would show 10 frames a second
     (["eval", "{t}", "--row", "0"], "is not a results folder"),
 ])
 def test_eval_and_render_refuse_bad_input_in_one_line(swept, tmp_path, capsys, argv, match):

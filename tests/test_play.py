@@ -65,6 +65,12 @@ def test_a_ddpg_agent_on_the_bandit_scores_its_mean_action_without_noise():
     np.testing.assert_allclose(out["score"], np.full(3, want), rtol=1e-5)
     noisy = play.evaluate(cfg, agent, explore=0.5, episodes=3)
     assert (noisy["score"] != out["score"]).all()
+    for bad in (np.inf, True, "0.1", [0.1]):  # σ' = inf played every action at a bound and scored it
+        with pytest.raises(ValueError, match=r"'explore' \(σ'\) must be a number in \[0, inf\)"):
+            play.evaluate(cfg, agent, explore=bad, episodes=3)
+    for bad in (-1, 2**32, 1.5, True):
+        with pytest.raises(ValueError, match=r"argument 'seed' must be an integer in \[0, 2\*\*32\)"):
+            play.rollout(cfg, agent, explore=0.0, seed=bad)
 
 
 def test_bad_agents_and_explorations_are_refused(cartpole):
@@ -106,5 +112,11 @@ def test_grid_frames_and_images_show_the_agent_where_it_is():
     assert gif.n_frames == 3 and gif.size == (240, 80)
     strip = Image.open(io.BytesIO(render.image_bytes(f, ".png", max_frames=2)))
     assert strip.size == (2 * 240 + 4, 80)
+    for kw, match in (({"fps": 0}, r"'fps' must be .* in \(0, 50\]"), ({"fps": np.inf}, r"in \(0, 50\]"),
+                      ({"max_frames": 0}, "'max_frames' must be a positive integer")):
+        with pytest.raises(ValueError, match=match):
+            render.image_bytes(f, ".png", **kw)
+    with pytest.raises(ValueError, match=r"'frames' must be \[T, h, w, 3\] RGB frames, T >= 1; got shape \(0,"):
+        render.image_bytes(f[:0], ".gif")  # was an IndexError from Pillow's first frame
     with pytest.raises(ValueError, match="argument 'layout' places"):
         render.grid_frames(layout, states, np.zeros(3, bool))

@@ -38,7 +38,11 @@ def _per_state(alpha: jax.Array, like: jax.Array) -> jax.Array:
 
 
 def mixture(pi1: jax.Array, pi2: jax.Array, alpha: jax.Array) -> jax.Array:
-    """``π^α(π1, π2) = (1-α) π1 + α π2``, ``[S, A]`` (α scalar or ``[S]``)."""
+    """``π^α(π1, π2) = (1-α) π1 + α π2``, ``[S, A]`` (α scalar or ``[S]`` in [0, 1])."""
+    if jnp.ndim(pi1) != 2 or jnp.shape(pi1) != jnp.shape(pi2):
+        raise ValueError(f"arguments 'pi1' and 'pi2' must be policies [S, A] of one shape; got {jnp.shape(pi1)} "
+                         f"and {jnp.shape(pi2)}")
+    _checks.check_alpha("alpha", alpha, jnp.shape(pi1)[0])  # outside [0, 1] the mixture is no policy
     a = _per_state(alpha, pi1)
     return (1.0 - a) * pi1 + a * pi2
 

@@ -31,11 +31,12 @@ import numpy as np
 from ecjax import _checks
 
 from ecjax.dp import operators as bm
-from ecjax.dp.mdp import FiniteMDP
+from ecjax.dp.mdp import FiniteMDP, check_policy
 
 
 def lipschitz(mdp: FiniteMDP, pi0: jax.Array, v_star: jax.Array | None = None) -> jax.Array:
     """``[S]`` L(s) = v*(s) - T^{π0} v*(s) >= 0 (Definition "Lipschitz constant"); L = max_s L(s)."""
+    check_policy("pi0", pi0, mdp)
     v_star = bm.solve(mdp).v if v_star is None else v_star
     return v_star - bm.bellman_pi(mdp, pi0, v_star)
 

@@ -23,6 +23,7 @@ def _check_v(mdp: FiniteMDP, v, name: str = "v") -> None:
     if tuple(jnp.shape(v))[-1:] != (mdp.r.shape[-2],):
         raise ValueError(f"argument '{name}' must be a value function of shape (S,) = ({mdp.r.shape[-2]},); "
                          f"got shape {tuple(jnp.shape(v))}")
+    _checks.check_finite(name, v)  # a NaN v0 stopped value iteration at once (NaN > tol is False)
 
 
 def r_pi(mdp: FiniteMDP, pi: jax.Array) -> jax.Array:
@@ -43,6 +44,7 @@ def q_backup(mdp: FiniteMDP, v: jax.Array) -> jax.Array:
 
 def bellman_pi(mdp: FiniteMDP, pi: jax.Array, v: jax.Array) -> jax.Array:
     """T^π v, ``[S]``."""
+    check_policy("pi", pi, mdp)
     return ordered_dot(pi, q_backup(mdp, v))
 
 
@@ -78,6 +80,7 @@ def greedy_policy(q: jax.Array, tol: float = 0.0, tie: str = "first") -> jax.Arr
         member of the convex hull of G, so optimal whenever G's members are).
     """
     _checks.check_range("tol", tol, 0.0, float("inf"))
+    _checks.check_finite("q", q)  # argmax picks a NaN entry as the greedy action
     mask = greedy_set(q, tol)
     A = q.shape[-1]
     if tie == "uniform":
@@ -206,6 +209,8 @@ def solve_many(*mdps: FiniteMDP, max_iterations: int = 1000) -> Solution:
     that MDP alone (the engine's reductions add in a fixed order whatever the batch), and the loop runs
     until the last of them is stable (the others' results are kept as they stopped).
     """
+    if not mdps:
+        raise ValueError("argument 'mdps': solve_many needs at least one MDP; got none")
     for mdp in mdps:
         check_mdp(mdp)
     stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *mdps)

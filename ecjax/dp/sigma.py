@@ -137,8 +137,9 @@ def action_grid(low: Any, high: Any, num: int | tuple[int, ...]) -> np.ndarray:
     if len(nums) != low.shape[0] or any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1
                                         for n in nums):
         raise ValueError(f"argument 'num' must be an integer >= 1, or one per action dimension; got {num!r}")
-    if low.shape != high.shape or (low > high).any():
-        raise ValueError(f"arguments 'low' and 'high' must have one shape with low <= high; got {low}, {high}")
+    if low.shape != high.shape or not (np.isfinite(low).all() and np.isfinite(high).all()) or (low > high).any():
+        raise ValueError(f"arguments 'low' and 'high' must be finite, of one shape, with low <= high; got {low}, "
+                         f"{high}")
     axes = [np.linspace(l, h, n) for l, h, n in zip(low, high, nums)]
     return np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=-1)
 

@@ -89,8 +89,7 @@ def _seed_for(seed: int, key: str) -> int:
 def _check_options(reps: Any, seed: Any, level: Any) -> None:
     if isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or reps < 1:
         raise ValueError(f"argument 'reps' must be a positive integer; got {reps!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
-        raise ValueError(f"argument 'seed' must be an integer in [0, 2**32); got {seed!r}")
+    _checks.check_seed(seed)
     if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level < 1:
         raise ValueError(f"argument 'level' must lie in (0, 1), e.g. 0.95; got {level!r}")
 
