@@ -30,9 +30,12 @@ def _np(x: Any, name: str = "value") -> np.ndarray:
 
 
 def check_numbers(**named: Any) -> None:
-    """Each named value must be a number or an array of numbers (a string like "0.1" is refused, not parsed)."""
+    """Each named value must be a number or an array of numbers (a string like "0.1" is refused, not parsed,
+    and a bool is refused: ``lr=True`` is a slip, not a step size of 1)."""
     for name, x in named.items():
         if x is not None and is_concrete(x):
+            if np.asarray(x).dtype.kind == "b":
+                raise ValueError(f"argument '{name}' must be a number or an array of numbers; got a bool {x!r:.60}")
             _np(x, name)
 
 
@@ -114,6 +117,12 @@ def check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
 def check_positive_int(name: str, value: Any, minimum: int = 1) -> None:
     if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < minimum:
         raise ValueError(f"argument '{name}' must be an integer >= {minimum}; got {value!r}")
+
+
+def check_bool(name: str, value: Any) -> None:
+    """A switch: ``True`` or ``False`` (a string such as "False" would be truthy)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"argument '{name}' must be True or False; got {type(value).__name__} {value!r:.40}")
 
 
 def check_seed(seed: Any, name: str = "argument 'seed'") -> None:

@@ -94,6 +94,9 @@ CASES = [
  ("tight_sensitivity delta", lambda: pe.tight_sensitivity(delta=-1.0), "delta"),
  ("control.make name", lambda: control.make("hopper_typo"), "env"),
  ("control.make backend", lambda: control.make("inverted_pendulum", backend="physx"), "backend"),
+ ("control.make bandit target nan", lambda: control.make("quadratic_bandit", target=[np.nan, 0.0]), "target"),
+ ("control.make bandit no actions", lambda: control.make("quadratic_bandit", target=[]), "target"),
+ ("control.make lqr c 0", lambda: control.make("linear_quadratic", c=0.0), "c"),
  ("gym.make name", lambda: gym.make("Pong-MinAtar"), "env"),
  ("FiniteMDPEnv mdp", lambda: FiniteMDPEnv("mdp"), "mdp"),
  # --- tabular learner
@@ -105,6 +108,18 @@ CASES = [
  ("qlearning_config num_steps type", lambda: ql.qlearning_config(CLIFF, num_steps=1000.5, eval_every=500), "num_steps"),
  ("qlearning_config pi0", lambda: ql.qlearning_config(CLIFF, pi0=np.ones((3, 2))), "pi0"),
  ("qlearning_config max_episodes", lambda: ql.qlearning_config(CLIFF, max_episodes=0), "max_episodes"),
+ # each of these was taken before: a NaN q_init (every q NaN), a bool as a number (lr=True: 1.0), a string
+ # switch ("no" is truthy), a width that is no integer or a second MinAtar width (dropped)
+ ("qlearning_config q_init nan", lambda: ql.qlearning_config(CLIFF, q_init=np.nan), "q_init"),
+ ("qlearning_config lr bool", lambda: ql.qlearning_config(CLIFF, lr=True), "lr"),
+ ("qlearning_config decaying_lr str", lambda: ql.qlearning_config(CLIFF, decaying_lr="no"), "decaying_lr"),
+ ("ddqn_config lr bool", lambda: ddqn.ddqn_config("CartPole-v1", lr=True), "lr"),
+ ("ddqn_config hidden negative", lambda: ddqn.ddqn_config("CartPole-v1", hidden=(-1, 4)), "hidden"),
+ ("ddqn_config hidden float", lambda: ddqn.ddqn_config("CartPole-v1", hidden=(1.5,)), "hidden"),
+ ("ddqn_config minatar two widths", lambda: ddqn.ddqn_config("Breakout-MinAtar", hidden=(64, 64)), "hidden"),
+ ("ddpg_config hidden float", lambda: ddpg.ddpg_config("quadratic_bandit", hidden=(1.5,)), "hidden"),
+ ("ddpg_config layer_norm str", lambda: ddpg.ddpg_config("quadratic_bandit", layer_norm="False"), "layer_norm"),
+ ("ddpg_config random_warmup int", lambda: ddpg.ddpg_config("quadratic_bandit", random_warmup=2), "random_warmup"),
  ("qlearning_config mdp", lambda: ql.qlearning_config("cliff"), "mdp"),
  # --- deep learners
  ("ddqn_config env", lambda: ddqn.ddqn_config("Pong-MinAtar"), "env"),

@@ -43,6 +43,7 @@ from ecjax import criterion as crit
 from ecjax._numerics import computed_once
 from ecjax.deep import fused_norm, health, replay
 from ecjax.deep.fused_norm import layer_norm_relu
+from ecjax.deep.networks import check_widths
 from ecjax.sweeps import agents, fields, metrics, progress
 from ecjax.envs import control
 
@@ -138,8 +139,7 @@ class DDPGConfig:
         if self.env is None:
             raise ValueError("argument 'env' is missing; build the config with ddpg_config(env_name, ...)")
         fields.check_declared(self)
-        if not self.hidden or any(int(h) < 1 for h in self.hidden):
-            raise ValueError(f"argument 'hidden' must be a non-empty tuple of positive widths; got {self.hidden!r}")
+        check_widths(self.hidden, "some")
         replay.check_schedule(self)
 
 

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import flax.linen as nn
 import jax.numpy as jnp
+import numpy as np
 
 
 def patches3x3(x):
@@ -53,11 +54,22 @@ class MLPQNetwork(nn.Module):
         return nn.Dense(self.num_actions)(x)
 
 
+def check_widths(hidden: Any, count: str = "any", name: str = "hidden") -> tuple[int, ...]:
+    """``hidden`` as a tuple of layer widths, each an integer >= 1; ``count`` ``"one"`` (MinAtar's one dense
+    layer), ``"some"`` (at least one) or ``"any"`` (none is a linear network)."""
+    widths = tuple(hidden) if isinstance(hidden, (list, tuple)) else None
+    need = {"one": "one width", "some": "one or more widths", "any": "widths"}[count]
+    if widths is None or any(isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1 for h in widths) \
+            or (count == "one" and len(widths) != 1) or (count == "some" and not widths):
+        raise ValueError(f"argument '{name}' must be a tuple of {need}, each an integer >= 1; got {hidden!r}")
+    return tuple(int(h) for h in widths)
+
+
 def q_network(kind: str, num_actions: int, hidden: Sequence[int], obs_ndim: int = 1) -> nn.Module:
-    """``"minatar"`` (``hidden`` = its one dense width) or ``"mlp"`` (``hidden`` = the widths; it flattens
-    the last ``obs_ndim`` axes, so a frame ``[10, 10, C]`` needs ``obs_ndim=3``)."""
+    """``"minatar"`` (``hidden`` = its one dense width) or ``"mlp"`` (``hidden`` = the widths, none for a linear
+    q; it flattens the last ``obs_ndim`` axes, so a frame ``[10, 10, C]`` needs ``obs_ndim=3``)."""
     if kind == "minatar":
-        return MinAtarQNetwork(num_actions, hidden=int(hidden[0]) if hidden else 128)
+        return MinAtarQNetwork(num_actions, hidden=check_widths(hidden, "one")[0])
     if kind == "mlp":
-        return MLPQNetwork(num_actions, hidden=tuple(int(h) for h in hidden), obs_ndim=obs_ndim)
+        return MLPQNetwork(num_actions, hidden=check_widths(hidden), obs_ndim=obs_ndim)
     raise ValueError(f"argument 'network' must be 'minatar' or 'mlp'; got {kind!r}")

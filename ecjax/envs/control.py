@@ -25,6 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from ecjax import _checks
+
 BRAX = ("inverted_pendulum", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
 BACKENDS = ("spring", "positional", "generalized", "mjx", "mujoco")
 TOY = ("quadratic_bandit", "linear_quadratic")
@@ -91,6 +93,11 @@ class QuadraticBandit(_EqualByValue):
     """
 
     def __init__(self, target=(0.3, -0.5)):
+        _checks.check_numbers(target=target)
+        if np.ndim(target) != 1 or np.size(target) == 0:
+            raise ValueError(f"argument 'target' must be a non-empty vector [d] (one entry per action); got shape "
+                             f"{np.shape(target)}")
+        _checks.check_finite("target", target)
         self.target = jnp.asarray(target, jnp.float32)
         self.observation_size = 1
         self.action_size = int(self.target.shape[0])
@@ -117,6 +124,10 @@ class LinearQuadratic(_EqualByValue):
     """
 
     def __init__(self, c: float = 1.0):
+        _checks.check_numbers(c=c)
+        if np.ndim(c) != 0:
+            raise ValueError(f"argument 'c' must be a scalar; got shape {np.shape(c)}")
+        _checks.check_range("c", c, 0.0, np.inf, lo_open=True, hi_open=True)  # c <= 0: no regulator to find
         self.c = float(c)
         self.observation_size = 1
         self.action_size = 1

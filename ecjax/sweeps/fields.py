@@ -390,6 +390,8 @@ def check_declared(config: Any) -> None:
         leaf = f.metadata.get("pytree_node", True)
         if leaf and not f.metadata["shape"] and np.shape(value) != ():
             raise ValueError(f"argument '{f.name}' must be a scalar; got shape {np.shape(value)}")
+        if not leaf and f.type in ("bool", bool):
+            _checks.check_bool(f.name, value)
         encode = f.metadata.get("encode")
         if encode is not None and _checks.is_concrete(value):
             encode(np.asarray(value).item())

@@ -168,6 +168,8 @@ class QLearningConfig:
             crit.criterion_index(np.asarray(self.criterion).item())
         _checks.check_range("lr", self.lr, 0.0, np.inf, lo_open=True)
         _checks.check_range("lr_power", self.lr_power, 0.0, 1.0)
+        _checks.check_bool("decaying_lr", self.decaying_lr)
+        _checks.check_finite("q_init", self.q_init)  # a NaN or infinite start leaves every q NaN
         if not self.decaying_lr and _checks.is_concrete(self.lr_power) and np.any(np.asarray(self.lr_power) != 0):
             raise ValueError("argument 'lr_power' is non-zero but 'decaying_lr' is False; set decaying_lr=True "
                              "(it is static: the counts it needs are only kept when it is on)")
