@@ -120,7 +120,10 @@ EXPERIMENTS: dict[str, Experiment] = {
 
 # ------------------------------------------------------------------------------------------- parsing
 def _value(text: str) -> Any:
-    """A command-line value: JSON if it parses (numbers, lists, true/false), else the string itself."""
+    """A command-line value: JSON if it parses (numbers, lists, true/false), Python's True/False (a switch
+    takes bools only: the string "False" would be refused), else the string itself."""
+    if text in ("True", "False"):
+        return text == "True"
     try:
         return json.loads(text)
     except json.JSONDecodeError:

@@ -43,6 +43,21 @@ def test_sweep_from_toml_and_flags_writes_a_table_with_its_spec(swept):
     assert sorted(set(table["alpha.value"])) == [0.0, 0.3]
 
 
+def test_a_switch_takes_json_and_python_bools_and_refuses_anything_else(capsys):
+    from ecjax.deep import ddpg
+
+    base = ["sweep", "ddpg", "--set", "env=quadratic_bandit"]
+    for text, want in (("false", False), ("False", False), ("true", True), ("True", True)):
+        spec = {"experiment": "ddpg", "settings": {"env": "quadratic_bandit", "layer_norm": cli._value(text)},
+                "grid": {}}
+        _, cfg, _ = cli.build(spec)  # what `--set layer_norm=TEXT` builds
+        assert isinstance(cfg, ddpg.DDPGConfig) and cfg.layer_norm is want, text
+    for text in ("no", "0", "2"):  # "no" was truthy: the norm was on
+        assert cli.main(base + ["--set", f"layer_norm={text}", "--set", "num_steps=200"]) == 2
+        err = capsys.readouterr().err
+        assert "argument 'layer_norm' must be True or False" in err and err.count("\n") == 1, err
+
+
 def test_rerun_reproduces_rows_alone_and_reports_a_tampered_one(swept, capsys):
     for row in (0, 7, 17):
         assert cli.main(["rerun", str(swept / "s"), "--row", str(row)]) == 0
