@@ -57,8 +57,10 @@ def parse_args(argv=None):
         p.error(f"argument --seeds must be >= 2 (confidence bands); got {a.seeds}")
     if a.steps < 1 or a.eval_every < 1 or a.eval_every > a.steps or a.steps % a.eval_every:
         p.error(f"arguments --steps and --eval-every must be >= 1 with --eval-every dividing --steps; got {a.steps}, {a.eval_every}")
-    if not a.lr > 0:
-        p.error(f"argument --lr must be > 0; got {a.lr}")
+    if not 0 < a.lr < float("inf"):
+        p.error(f"argument --lr must be finite and > 0; got {a.lr}")
+    if not abs(a.q_init) < float("inf"):
+        p.error(f"argument --q-init must be finite; got {a.q_init}")
     if a.layout not in LAYOUTS:
         p.error(f"argument --layout must be one of {sorted(LAYOUTS)}; got {a.layout!r}")
     if a.batch_size < 2:

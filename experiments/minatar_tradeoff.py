@@ -95,6 +95,8 @@ def _check(p, a) -> None:
         p.error(f"argument --learning-starts must be below --steps; got {a.learning_starts}, {a.steps}")
     if any(h < 1 for h in a.hidden) or a.train_every < 1 or a.reps < 100:
         p.error("arguments --hidden and --train-every must be positive and --reps >= 100")
+    if not 0 < a.lr < float("inf"):
+        p.error(f"argument --lr must be finite and > 0; got {a.lr}")
     check_output_arguments(p, a)
 
 

@@ -96,8 +96,8 @@ def parse_args(argv=None):
             p.error(f"argument --envs/--grid-envs: {e!r} is not one of {list(control.BRAX)}")
     if a.backend is not None and a.backend not in control.BACKENDS:
         p.error(f"argument --backend must be one of {list(control.BACKENDS)}; got {a.backend!r}")
-    if any(s < 0 for s in a.sigmas):
-        p.error(f"argument --sigmas must be >= 0; got {a.sigmas}")
+    if not all(0 <= s < float("inf") for s in a.sigmas):  # NaN fails too
+        p.error(f"argument --sigmas must be finite and >= 0; got {a.sigmas}")
     if any(e in a.grid_envs for e in a.envs) and TABLE_SIGMA not in a.sigmas:
         p.error(f"argument --sigmas must include the table's σ = {TABLE_SIGMA}")
     try:

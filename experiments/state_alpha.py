@@ -52,8 +52,8 @@ def parse_args(argv=None):
     p.add_argument("--random", type=int, default=16, help="random MDPs (16 states, 4 actions, γ = 0.9)")
     add_output_arguments(p, "state_alpha")
     a = p.parse_args(argv)
-    if any(not 0.0 < b < 1.0 for b in a.budgets) or any(d < 0 for d in a.deltas):
-        p.error(f"arguments --budgets must lie in (0, 1) and --deltas be >= 0; got {a.budgets}, {a.deltas}")
+    if any(not 0.0 < b < 1.0 for b in a.budgets) or not all(0 <= d < float("inf") for d in a.deltas):
+        p.error(f"arguments --budgets must lie in (0, 1) and --deltas be finite and >= 0; got {a.budgets}, {a.deltas}")
     if a.floors < 2 or a.random < 0:
         p.error(f"arguments --floors must be >= 2 and --random >= 0; got {a.floors}, {a.random}")
     check_output_arguments(p, a)

@@ -73,8 +73,8 @@ def parse_args(argv=None):
         p.error(f"arguments --floor <= --budget must lie in [0, 1]; got {a.floor}, {a.budget}")
     if not 0.0 < a.smoothing <= 1.0:
         p.error(f"argument --smoothing must lie in (0, 1]; got {a.smoothing}")
-    if not a.lr > 0:
-        p.error(f"argument --lr must be > 0; got {a.lr}")
+    if not 0 < a.lr < float("inf"):
+        p.error(f"argument --lr must be finite and > 0; got {a.lr}")
     if a.reps < 100:
         p.error(f"argument --reps must be >= 100; got {a.reps}")
     if a.batch_size < 2:

@@ -217,6 +217,12 @@ SCRIPTS = [
     ("cliff_learning", ["--seeds", "1"], "--seeds"),
     ("cliff_learning", ["--steps", "1000", "--eval-every", "300"], "--eval-every"),
     ("cliff_learning", ["--lr", "0"], "--lr"),
+    ("cliff_learning", ["--lr", "inf"], "--lr"),  # a traceback from the config, after the imports
+    ("cliff_learning", ["--q-init", "nan"], "--q-init"),
+    ("state_alpha", ["--deltas", "nan"], "--deltas"),  # was run: δ = NaN through the tradeoff measure
+    ("minatar_tradeoff", ["--lr", "inf"], "--lr"),
+    ("state_alpha_learning", ["--lr", "inf"], "--lr"),
+    ("mujoco_ddpg", ["--sigmas", "nan", "0.2"], "--sigmas"),  # was run, the NaN met hours later on its grid env
     ("cliff_tradeoff", ["--alphas", "1"], "--alphas"),
     ("cliff_tradeoff", ["--gamma", "1.0"], "--gamma"),
     ("minatar_tradeoff", ["--games", "Pong-MinAtar"], "--games"),
