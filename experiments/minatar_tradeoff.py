@@ -97,6 +97,8 @@ def _check(p, a) -> None:
         p.error("arguments --hidden and --train-every must be positive and --reps >= 100")
     if not 0 < a.lr < float("inf"):
         p.error(f"argument --lr must be finite and > 0; got {a.lr}")
+    if a.buffer_size < 1:
+        p.error(f"argument --buffer-size must be >= 1; got {a.buffer_size}")
     check_output_arguments(p, a)
 
 

@@ -221,6 +221,7 @@ SCRIPTS = [
     ("cliff_learning", ["--q-init", "nan"], "--q-init"),
     ("state_alpha", ["--deltas", "nan"], "--deltas"),  # was run: δ = NaN through the tradeoff measure
     ("minatar_tradeoff", ["--lr", "inf"], "--lr"),
+    ("minatar_tradeoff", ["--buffer-size", "0"], "--buffer-size"),
     ("state_alpha_learning", ["--lr", "inf"], "--lr"),
     ("mujoco_ddpg", ["--sigmas", "nan", "0.2"], "--sigmas"),  # was run, the NaN met hours later on its grid env
     ("cliff_tradeoff", ["--alphas", "1"], "--alphas"),
