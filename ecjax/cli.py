@@ -424,7 +424,7 @@ def cmd_show(args) -> int:
     res = _result(args.results)
     check_level(args.level, "--level")
     metrics = show_metrics(res, args.metrics)
-    summary = res.summary(metrics, level=args.level, at=args.at)
+    summary = res.summary(metrics or None, level=args.level, at=args.at)  # none: a result of tables alone
     by = list(res.grid.names)
     n_seeds = len(set(res.seeds.tolist()))
     at = {"final": "the final point"}.get(args.at, f"{args.at}" if isinstance(args.at, str) else f"step {args.at}")

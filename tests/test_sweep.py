@@ -222,6 +222,15 @@ def test_a_saved_sweep_loads_back_as_a_sweep_result(tmp_path):
     assert len(long) == len(res) * 4 * (1 + 2) and set(long["step"]) == {0.0, 10.0, 20.0, 30.0}
     with pytest.raises(ValueError, match=r"argument 'metrics' names \['curve'\] twice"):  # each row twice before
         back.to_long(["curve", "curve"])
+    # one name is that metric (it was read letter by letter: "unknown metric 'c'"); none is refused, not a
+    # table of nothing (to_long) or of every metric (summary); a list in select() names no single row
+    assert back.to_long("curve").equals(back.to_long(["curve"]))
+    assert back.summary("final").equals(back.summary(["final"]))
+    for call in (lambda: back.to_long([]), lambda: back.summary([]), lambda: back.summary(["final", "final"])):
+        with pytest.raises(ValueError, match="argument 'metrics'"):
+            call()
+    with pytest.raises(ValueError, match=r"select\(\): lr takes one value; got \[1.0, 2.0\]"):
+        back.select(lr=[1.0, 2.0])  # was numpy's broadcasting error
     sel = back.select(alpha=0.1234564, lr=2.0, seed=1)
     assert len(sel) == 1 and sel.metrics["final"][0] == res.select(alpha=0.1234564, lr=2.0, seed=1).metrics["final"][0]
     assert back.metadata["name"] == "r" and back.metadata["versions"]["jax"]

@@ -120,6 +120,8 @@ class SweepResult:
         """
         mask = np.ones(len(self), bool)
         for n, want in conditions.items():
+            if np.ndim(want) != 0:
+                raise ValueError(f"select(): {n} takes one value; got {want!r:.60} (select each value alone)")
             col = self.seeds if n == "seed" else self.axis_column(n) if n in self.grid.names else None
             if n in self.grid.names and not isinstance(want, str) and self.value_column(n) is not None:
                 col = self.value_column(n)  # a labelled axis given by its number (criterion=1, alpha=0.3)
@@ -215,7 +217,7 @@ class SweepResult:
         from ecjax.sweeps.stats import check_level, ci
 
         level = check_level(level)
-        metrics = metrics or [k for k in self.metrics if k in self.scalar_metrics or k in self.curve_metrics]
+        metrics = _names(metrics, [k for k in self.metrics if k in self.scalar_metrics or k in self.curve_metrics])
         values = {m: self.value(m, at) for m in metrics}
         ids = {n: self.axis_column(n) for n in self.grid.names}
         frame = pd.DataFrame({**ids, "_row": np.arange(len(self))})
@@ -242,9 +244,7 @@ class SweepResult:
         index), ``step`` (env steps, NaN where unknown), ``index`` (the trailing index, e.g. into a β
         grid; 0 for plain curves) and ``value``.  ``to_long().to_csv(path)`` for other tools.
         """
-        metrics = self.curve_metrics if metrics is None else metrics
-        if _checks.repeated(metrics):  # each of its rows twice: counted twice by whatever reads the table
-            raise ValueError(f"argument 'metrics' names {_checks.repeated(metrics)} twice; give each curve once")
+        metrics = _names(metrics, self.curve_metrics)
         ids = self.id_columns()
         parts = []
         for m in metrics:
@@ -272,6 +272,20 @@ class SweepResult:
         if name not in r.metrics:
             raise ValueError(f"unknown metric '{name}'; metrics are {list(r.metrics)}")
         return r.metrics[name]
+
+
+def _names(metrics: Any, default: list[str]) -> list[str]:
+    """``metrics`` as a list of names: ``None`` the default, one string that name; refused empty or with a name
+    twice (its rows would be counted twice by whatever reads the table)."""
+    if metrics is None:
+        return list(default)
+    metrics = [metrics] if isinstance(metrics, str) else metrics
+    if not isinstance(metrics, (list, tuple)) or not metrics or not all(isinstance(m, str) for m in metrics):
+        raise ValueError(f"argument 'metrics' must be None (the default metrics), a name or a non-empty list of "
+                         f"names; got {metrics!r:.80}")
+    if _checks.repeated(metrics):
+        raise ValueError(f"argument 'metrics' names {_checks.repeated(metrics)} twice; give each metric once")
+    return list(metrics)
 
 
 def _stack(xs: list) -> np.ndarray:
