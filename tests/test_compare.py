@@ -117,6 +117,8 @@ def test_score_matrices_refuse_what_rliable_cannot_use(folders):
         stats.score_matrices([small, small])
     with pytest.raises(ValueError, match="argument 'where'"):
         stats.score_matrices(small, where={"alpha": 0.7})
+    with pytest.raises(ValueError, match="argument 'n' must be an integer >= 1; got 0"):  # was no thresholds
+        stats.default_taus(stats.score_matrix(small, where={"alpha": 0.1}), 0)
 
 
 def test_old_results_with_integer_criteria_are_named(folders):

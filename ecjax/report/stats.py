@@ -531,6 +531,7 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
 
 def default_taus(scores: Mapping[str, np.ndarray], n: int = 51) -> np.ndarray:
     """``[n]`` thresholds from the lowest to the highest score of all methods."""
+    _checks.check_positive_int("n", n)  # n = 0 gave no thresholds, which profiles() then refused
     allx = np.concatenate([np.ravel(x) for x in _check_scores(scores).values()])
     return np.linspace(allx.min(), allx.max(), n)
 
