@@ -180,6 +180,8 @@ CASES = [
  ("sweep pad_to", lambda: sweep(toy, None, None, seeds=2, pad_to=1), "pad_to"),
  ("sweep memory_budget str", lambda: sweep(toy, None, None, seeds=2, memory_budget="lots"), "memory_budget"),
  ("sweep memory_budget negative", lambda: sweep(toy, None, None, seeds=2, memory_budget=-5), "memory_budget"),
+ ("sweep memory_budget under a byte", lambda: sweep(toy, None, None, seeds=2, memory_budget=0.5), "memory_budget"),
+ ("sweep memory_budget 0.1B", lambda: sweep(toy, None, None, seeds=2, memory_budget="0.1B"), "memory_budget"),
  ("sweep memory_budget tiny", lambda: sweep(ql.train, QCFG, None, seeds=2, memory_budget=100), "memory_budget"),
  ("sweep devices", lambda: sweep(toy, None, None, seeds=2, devices="gpu"), "devices"),
  ("sweep devices many", lambda: sweep(toy, None, None, seeds=2, devices=99), "devices"),

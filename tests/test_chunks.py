@@ -39,6 +39,7 @@ def test_one_agent_over_the_budget_is_refused_with_the_estimate():
         with pytest.raises(ValueError, match="chunk_size"):
             sweep(toy_run, ToyConfig(), grid(alpha=[0.1, 0.2]), seeds=2, chunk_size=bad)
     assert memory.parse_budget("1.5GiB") == int(1.5 * 2**30) and memory.parse_budget("500MB") == 500 * 10**6
+    assert memory.parse_budget("8000000000") == 8 * 10**9  # a byte count on the command line (was refused)
 
 
 def big_run(cfg, key):

@@ -119,19 +119,17 @@ def parse_budget(budget: int | float | str | None) -> int:
         units = {"kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40, "kb": 10**3, "mb": 10**6, "gb": 10**9,
                  "tb": 10**12, "b": 1}
         s = budget.strip().lower().replace(" ", "")
-        for u in sorted(units, key=len, reverse=True):
-            if s.endswith(u):
-                try:
-                    value = float(s[: -len(u)])
-                except ValueError:
-                    break
-                if value > 0 and math.isfinite(value * units[u]):
-                    return int(value * units[u])
-                break
+        unit = next((u for u in sorted(units, key=len, reverse=True) if s.endswith(u)), "")  # none: bytes
+        try:
+            value = float(s[: len(s) - len(unit)]) * units.get(unit, 1)
+        except ValueError:
+            value = 0.0
+        if math.isfinite(value) and value >= 1:  # under one byte would be a budget of 0
+            return int(value)
         raise ValueError(f"argument 'memory_budget' must be a positive byte count or a size such as '8GiB' or "
                          f"'500MB'; got {budget!r}")
     if (isinstance(budget, bool) or not isinstance(budget, (int, float, np.integer, np.floating))
-            or not math.isfinite(budget) or budget <= 0):
+            or not math.isfinite(budget) or budget < 1):
         raise ValueError(f"argument 'memory_budget' must be a positive byte count or a size such as '8GiB'; "
                          f"got {budget!r}")
     return int(budget)
