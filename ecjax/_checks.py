@@ -131,6 +131,12 @@ def check_seed(seed: Any, name: str = "argument 'seed'") -> None:
         raise ValueError(f"{name} must be an integer in [0, 2**32); got {seed!r}")
 
 
+def check_int32(name: str, value: Any) -> None:
+    """A count the compiled programs hold in int32 (JAX's default integer): below 2**31, where it would wrap."""
+    if value >= 2**31:
+        raise ValueError(f"argument '{name}' must be below 2**31 (the programs count in int32); got {value!r}")
+
+
 def check_scalars(obj: Any, names: tuple[str, ...]) -> None:
     """Each named field of ``obj`` must be a scalar (``[]``): a hyperparameter, not an array."""
     for name in names:

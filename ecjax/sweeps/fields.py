@@ -341,12 +341,13 @@ class one_of:
 
 @dataclasses.dataclass(frozen=True)
 class at_least:
-    """An integer ``>= minimum`` (a static count)."""
+    """An integer ``>= minimum`` (a static count), below 2**31: the programs count steps in int32."""
 
     minimum: int = 1
 
     def __call__(self, name: str, value: Any) -> None:
         _checks.check_positive_int(name, value, self.minimum)
+        _checks.check_int32(name, value)
 
     def __str__(self) -> str:
         return f"an integer >= {self.minimum}"

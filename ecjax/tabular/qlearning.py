@@ -175,6 +175,7 @@ class QLearningConfig:
                              "(it is static: the counts it needs are only kept when it is on)")
         _checks.check_range("betas", self.betas, 0.0, 1.0)
         _checks.check_positive_int("num_steps", self.num_steps)
+        _checks.check_int32("num_steps", self.num_steps)
         _checks.check_positive_int("eval_every", self.eval_every)
         if self.eval_every > self.num_steps:
             raise ValueError(f"argument 'eval_every' (K={self.eval_every}) must not exceed 'num_steps' ({self.num_steps})")
