@@ -15,6 +15,7 @@ import pytest
 from ecjax import dp
 from ecjax.deep import ddpg, ddqn, replay
 from ecjax.dp import sigma as sg
+from ecjax.dp import state_alpha as sa
 from ecjax.envs import cliff, control, gym
 from ecjax.envs import paper_examples as pe
 from ecjax.envs.finite_env import FiniteMDPEnv
@@ -80,6 +81,11 @@ CASES = [
  ("alpha_sensitivity_bound delta", lambda: dp.alpha_sensitivity_bound(0.1, 0.9, -1.0), "delta"),
  ("sigma_bias_bound sigma", lambda: dp.sigma_bias_bound(1.0, 1.0, 1.0, 0.9, -0.1), "sigma"),
  ("sigma_sensitivity_bound gamma", lambda: dp.sigma_sensitivity_bound(1.2, 0.1, 0.0, 0.0, 0.1), "gamma"),
+ # --- dp: state-dependent α (each was computed before: a floor above the budget gave α < 0)
+ ("level_map floor above budget", lambda: sa.level_map(jnp.ones(3), jnp.ones(3) / 3, 0.3, 0.5, 1.0), "floor"),
+ ("level_map d not dist", lambda: sa.level_map(jnp.ones(3), jnp.ones(3), 0.3, 0.0, 1.0), "d"),
+ ("level_price L nan", lambda: sa.level_price(jnp.full(3, jnp.nan), jnp.ones(3) / 3, 0.3, 0.0, 1.0), "L"),
+ ("level_family floors", lambda: sa.level_family(jnp.ones(3), jnp.ones(3) / 3, 0.3, 0.0, 1.0, floors=0), "floors"),
  # --- dp: continuous actions
  ("continuous_action_mdp low>high", lambda: sg.continuous_action_mdp(lambda s, a: 0.0, lambda s, a: s, 3, 1.0, -1.0, 0.9), "low"),
  ("action_grid num", lambda: sg.action_grid(-1.0, 1.0, 0), "num"),

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from ecjax import _checks
@@ -65,6 +66,7 @@ def level_price(L: jax.Array, d: jax.Array, budget, floor, alpha_max, iterations
 
     ``L [S] >= 0``, ``d [S]`` weights summing to 1; needs ``floor <= budget <= alpha_max``.
     """
+    _check_level(L, d, budget, floor, alpha_max, iterations)
     c_hi = alpha_max * jnp.max(L) + 1.0
 
     def step(_, lo_hi):
@@ -99,6 +101,8 @@ def bound_of_map(L: jax.Array, alpha: jax.Array, gamma, delta) -> jax.Array:
 def level_family(L: jax.Array, d: jax.Array, budget, alpha_min, alpha_max, floors: int = 33) -> jax.Array:
     """``[F, S]`` :func:`level_map` at ``floors`` floors from ``alpha_min`` to the budget (the last is
     the constant map α = budget)."""
+    check_budget(budget, alpha_min, alpha_max)
+    _checks.check_positive_int("floors", floors, minimum=2)  # the last is the budget, the first alpha_min
     fl = jnp.linspace(0.0, 1.0, floors, dtype=L.dtype) * (budget - alpha_min) + alpha_min
     return jax.vmap(lambda f: level_map(L, d, budget, f, alpha_max))(fl)
 
@@ -121,13 +125,26 @@ class OracleMap:
     spent: jax.Array
 
 
-def check_budget(budget, alpha_min, alpha_max) -> None:
-    """``0 <= alpha_min <= budget <= alpha_max <= 1``, when concrete."""
-    for name, v in (("budget", budget), ("alpha_min", alpha_min), ("alpha_max", alpha_max)):
+def check_budget(budget, alpha_min, alpha_max, low: str = "alpha_min") -> None:
+    """``0 <= alpha_min <= budget <= alpha_max <= 1``, when concrete (``low``: how the lowest is called)."""
+    for name, v in (("budget", budget), (low, alpha_min), ("alpha_max", alpha_max)):
         _checks.check_range(name, v, 0.0, 1.0)
     if all(_checks.is_concrete(v) for v in (budget, alpha_min, alpha_max)) and not alpha_min <= budget <= alpha_max:
-        raise ValueError(f"arguments 'alpha_min' <= 'budget' <= 'alpha_max' must hold; got {alpha_min}, {budget}, "
+        raise ValueError(f"arguments '{low}' <= 'budget' <= 'alpha_max' must hold; got {alpha_min}, {budget}, "
                          f"{alpha_max}")
+
+
+def _check_level(L, d, budget, floor, alpha_max, iterations) -> None:
+    """A levelled map's inputs, when concrete: finite gaps ``L [S]`` (those <= 0, rounding's too, cost nothing),
+    weights ``d [S]`` summing to 1, and ``0 <= floor <= budget <= alpha_max <= 1`` (a floor above the budget
+    made α negative)."""
+    if d is not None and np.shape(d) != np.shape(L):
+        raise ValueError(f"arguments 'L' and 'd' must be [S] of one shape; got {np.shape(L)} and {np.shape(d)}")
+    _checks.check_finite("L", L)
+    if d is not None:
+        _checks.check_distribution("d", d)
+    check_budget(budget, floor, alpha_max, low="floor")
+    _checks.check_positive_int("iterations", iterations)
 
 
 def agent_occupancy(mdp: FiniteMDP, pi0: jax.Array, alpha: jax.Array) -> jax.Array:
@@ -144,6 +161,7 @@ def own_level_map(mdp: FiniteMDP, pi0: jax.Array, L: jax.Array, budget, floor, a
     The spend moves with c in jumps where π*_α switches; bisection then returns the map just below
     the jump (its spend, at most the budget, is reported by :func:`oracle_map`).
     """
+    _check_level(L, None, budget, floor, alpha_max, iterations)
     c_hi = alpha_max * jnp.max(L) + 1.0
 
     def alpha_at(c):
@@ -163,6 +181,8 @@ def own_level_map(mdp: FiniteMDP, pi0: jax.Array, L: jax.Array, budget, floor, a
 def own_level_family(mdp: FiniteMDP, pi0: jax.Array, budget, *, alpha_min=0.0, alpha_max=1.0,
                      floors: int = 17) -> jax.Array:
     """``[F, S]`` :func:`own_level_map` at ``floors`` floors from ``alpha_min`` to the budget."""
+    check_budget(budget, alpha_min, alpha_max)
+    _checks.check_positive_int("floors", floors, minimum=2)
     L = bounds.lipschitz(mdp, pi0)
     fl = jnp.linspace(0.0, 1.0, floors, dtype=L.dtype) * (budget - alpha_min) + alpha_min
     return jax.vmap(lambda f: own_level_map(mdp, pi0, L, budget, f, alpha_max))(fl)
