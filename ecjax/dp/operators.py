@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from ecjax import _checks
@@ -80,7 +81,8 @@ def greedy_policy(q: jax.Array, tol: float = 0.0, tie: str = "first") -> jax.Arr
         member of the convex hull of G, so optimal whenever G's members are).
     """
     _checks.check_range("tol", tol, 0.0, float("inf"))
-    _checks.check_finite("q", q)  # argmax picks a NaN entry as the greedy action
+    if _checks.is_concrete(q) and np.isnan(np.asarray(q)).any():  # argmax picks a NaN (-inf masks are fine)
+        raise ValueError("argument 'q' has NaN entries; a greedy action among them is not defined")
     mask = greedy_set(q, tol)
     A = q.shape[-1]
     if tie == "uniform":
