@@ -285,3 +285,33 @@ def test_select_takes_criterion_aliases_and_refuses_a_value_it_does_not_hold():
     with pytest.raises(ValueError, match="axis 'alpha' holds numbers"):
         res.select(alpha="0.1")
     assert len(res.select(alpha=0.2, seed=1)) == 1
+
+
+@pytest.mark.parametrize("names, match", [
+    (("seed",), r"metric\(s\) \['seed'\] are named like the table's own columns"),  # came back as the rows' seeds
+    (("key_hash",), r"\['key_hash'\]"),                                             # replaced the rows' hashes
+    (("n",), r"\['n'\] .* the summary's count 'n'"),                                 # the count held its mean
+    (("alpha",), r"\['alpha'\]"),                                                    # refused only at load
+    (("x", "x_ci"), r"\['x_ci'\] are named like the summary's columns of another metric"),  # x's interval
+])
+def test_metric_names_that_the_table_or_summary_use_are_refused_before_any_run(names, match):
+    ran = []
+
+    def run(c, k):
+        jax.debug.callback(lambda: ran.append(1))
+        return {m: c.lr + jax.random.uniform(k) for m in names}
+
+    with pytest.raises(ValueError, match=match):
+        sweep(run, ToyConfig(), grid(alpha=[0.1, 0.2]), seeds=2)
+    assert not ran
+
+
+def test_an_axis_named_like_the_seed_column_is_refused():
+    from flax import struct
+
+    @struct.dataclass
+    class Seeded:
+        seed: jax.Array = 0.0  # a config field named "seed": the table held the rows' seeds under its name
+
+    with pytest.raises(ValueError, match=r"grid axis \['seed'\] is named like the table's own columns"):
+        sweep(lambda c, k: {"x": c.seed + jax.random.uniform(k)}, Seeded(), grid(seed=[10.0, 20.0]), seeds=2)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -12,6 +12,31 @@ from ecjax import _checks
 from ecjax import criterion_names as crit
 from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps.grid import Grid
+
+
+KEY_HASH = "key_hash"  # the saved table's column of each row's grid-point hash
+
+
+def check_column_names(axes: Sequence[str], metrics: Sequence[str] = ()) -> None:
+    """Refuses names that the table or the summary use for something else (the saved table kept one of the
+    two columns: a metric ``seed`` came back as the rows' seeds, a count column held a metric's mean).
+
+    Axes may not be ``seed``, ``key_hash`` or ``n`` (the summary's count); metrics may not be an axis,
+    ``<axis>.value``, one of those three, or ``<m>_ci`` / ``<m>_n`` beside a metric ``m`` (its interval's
+    columns in the summary).
+    """
+    own = {"seed", KEY_HASH, "n"}
+    if own & set(axes):  # a config field of one of these names
+        raise ValueError(f"grid axis {sorted(own & set(axes))} is named like the table's own columns ('seed', "
+                         "'key_hash') or the summary's count 'n'; rename the config field")
+    clash = sorted(set(metrics) & {*axes, *(f"{a}.value" for a in axes), *own})
+    if clash:
+        raise ValueError(f"the run's metric(s) {clash} are named like the table's own columns (the axes {list(axes)}, "
+                         "'<axis>.value', 'seed', 'key_hash') or the summary's count 'n'; rename them")
+    derived = sorted(m for m in metrics for end in ("_ci", "_n") if m.endswith(end) and m[:-len(end)] in metrics)
+    if derived:
+        raise ValueError(f"the run's metric(s) {derived} are named like the summary's columns of another metric "
+                         "('<metric>_ci', '<metric>_n'); rename them")
 
 
 @dataclasses.dataclass

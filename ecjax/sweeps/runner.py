@@ -40,6 +40,7 @@ from ecjax.sweeps import metrics as metrics_of
 from ecjax.sweeps.progress import Progress, reporting
 from ecjax.sweeps.resume import ChunkStore, fingerprint
 from ecjax.sweeps.grid import Grid, as_grid, point_hash
+from ecjax.sweeps import result as result_of
 from ecjax.sweeps.result import SweepResult
 
 validate = fields.validate  # kept here too: sweep's own entry point for "check a grid against a config"
@@ -314,6 +315,7 @@ def sweep(
     _check_options(run, g, progress=progress, resume=resume, step_axes=step_axes, batch_size=batch_size,
                    chunk_size=chunk_size, common_random_numbers=common_random_numbers, split_axes=split_axes)
     keep = agents_of.check_keep(keep)
+    result_of.check_column_names(g.names)
     n_seeds = _seed_count(seeds)
     mesh = _mesh(devices)
     # Every process of a multi-process sweep must plan the same chunks: process 0's budget is used.
@@ -334,6 +336,7 @@ def sweep(
     bar = Progress(N, name or "sweep", show=distributed.is_writer()) if progress else None
     groups = _groups(config, rows, static_names, traced_names, one, bar)
     _check_step_axes(step_axes, groups)
+    result_of.check_column_names(g.names, [n for n in groups[0].outputs if n != agents_of.KEY])
     skeleton = _agent_skeleton(groups) if keep else None
     host = _host_bytes(groups, g, N)
     memory.check_host("the sweep's rows and results", host, budget, N)

@@ -40,6 +40,7 @@ import pyarrow.parquet as pq
 
 from ecjax.sweeps import agents as agents_of
 from ecjax.sweeps.grid import Axis, Grid, from_description
+from ecjax.sweeps import result as result_of
 from ecjax.sweeps.result import SweepResult
 
 PACKAGES = ("ecjax", "jax", "jaxlib", "flax", "optax", "chex", "numpy", "scipy", "pandas", "pyarrow", "matplotlib", "gymnax",
@@ -712,7 +713,7 @@ def from_table(table: pd.DataFrame, meta: Mapping[str, Any], where: str = "the t
 
 #: Metadata keys :func:`save` writes (some only sometimes) and :func:`load` reads: ``extra`` may not use them.
 RESERVED = frozenset({"name", "rows", "grid", "seeds", "metrics", "step_axes", "curves", "timing", "config", "agents"})
-KEY_HASH = "key_hash"  # the table column holding each row's grid-point hash (the one folded into its key)
+KEY_HASH = result_of.KEY_HASH  # the table column holding each row's grid-point hash (the one folded into its key)
 
 
 def _grid_of(desc: Mapping[str, Any]) -> Grid:
