@@ -315,3 +315,13 @@ def test_an_axis_named_like_the_seed_column_is_refused():
 
     with pytest.raises(ValueError, match=r"grid axis \['seed'\] is named like the table's own columns"):
         sweep(lambda c, k: {"x": c.seed + jax.random.uniform(k)}, Seeded(), grid(seed=[10.0, 20.0]), seeds=2)
+
+
+@pytest.mark.parametrize("out, match", [
+    (lambda c, k: {"a.b": c.lr, "a": {"b": c.alpha}}, r"give the name\(s\) \['a.b'\] twice"),  # one was dropped
+    (lambda c, k: {"z": c.lr + 1j * jax.random.uniform(k)}, "'z' is of dtype complex"),  # failed only at save
+    (lambda c, k: {"x": c.lr, "y": None}, "'y' is NoneType"),                              # an AttributeError
+])
+def test_metrics_the_table_cannot_hold_are_refused_before_any_run(out, match):
+    with pytest.raises(ValueError, match=match):
+        sweep(out, ToyConfig(), grid(alpha=[0.1, 0.2]), seeds=2)

@@ -161,9 +161,22 @@ def _groups(config: Any, rows: _Rows, static_names: list[str], traced_names: lis
             peak, shapes = memory.trace(one, cfg, {n: v[0] for n, v in batched.items()}, rows.keys[idx[0]])
         label = ", ".join(f"{n}={fields.label(rows.vals[n][idx[0]])}" for n in static_names
                           if np.ndim(rows.vals[n][idx[0]]) == 0)
-        out.append(_Group(idx, cfg, batched, peak, _flatten(shapes, leaf=lambda x: x), label,
+        flat = _flatten(shapes, leaf=lambda x: x)
+        _check_outputs(flat)
+        out.append(_Group(idx, cfg, batched, peak, flat, label,
                           shapes.get(agents_of.KEY) if isinstance(shapes, Mapping) else None))
     return out
+
+
+def _check_outputs(flat: Mapping[str, Any]) -> None:
+    """Each metric an array of real numbers, integers or bools (what the table stores): a ``None`` failed with
+    an AttributeError, and a complex metric only when the finished sweep was saved."""
+    for name, x in flat.items():
+        kind = np.dtype(x.dtype).kind if hasattr(x, "dtype") else None
+        if not name.startswith(agents_of.KEY) and kind not in tuple("biuf"):
+            what = f"of dtype {x.dtype}" if kind else type(x).__name__
+            raise ValueError(f"the run's metric '{name}' is {what}; metrics must be arrays of real numbers, "
+                             "integers or bools")
 
 
 def _agent_skeleton(groups: list[_Group]) -> Any:
@@ -572,9 +585,13 @@ def _batched(one: Callable, batch_size: int | None) -> Callable:
 def _flatten(tree: Any, prefix: str = "", leaf: Callable[[Any], Any] = np.asarray) -> dict[str, Any]:
     """``{"a.b": leaf(x)}`` for a pytree of metrics (dicts, dataclasses, tuples), dotted names."""
     if isinstance(tree, Mapping):
-        out = {}
+        out: dict[str, Any] = {}
         for k, v in tree.items():
-            out.update(_flatten(v, f"{prefix}{k}.", leaf))
+            part = _flatten(v, f"{prefix}{k}.", leaf)
+            if twice := sorted(set(part) & set(out)):  # {"a.b": x, "a": {"b": y}}: one would overwrite the other
+                raise ValueError(f"the run's metrics give the name(s) {twice} twice (nested keys are joined with "
+                                 "'.', an unnamed output is 'value'); rename one")
+            out.update(part)
         return out
     if dataclasses.is_dataclass(tree):
         return _flatten({f.name: getattr(tree, f.name) for f in dataclasses.fields(tree)}, prefix, leaf)
