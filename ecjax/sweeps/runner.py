@@ -349,7 +349,7 @@ def sweep(
     bar = Progress(N, name or "sweep", show=distributed.is_writer()) if progress else None
     groups = _groups(config, rows, static_names, traced_names, one, bar)
     _check_step_axes(step_axes, groups)
-    result_of.check_column_names(g.names, [n for n in groups[0].outputs if n != agents_of.KEY])
+    result_of.check_column_names(g.names, [n for n in groups[0].outputs if not n.startswith(agents_of.KEY)])
     skeleton = _agent_skeleton(groups) if keep else None
     host = _host_bytes(groups, g, N)
     memory.check_host("the sweep's rows and results", host, budget, N)
