@@ -69,7 +69,8 @@ def check_range(name: str, x: Any, lo: float, hi: float, *, lo_open: bool = Fals
 
 
 def _interval(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
-    return f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+    """The interval as allowed: an infinite end is always open (check_range refuses non-finite values)."""
+    return f"{'(' if lo_open or lo == -np.inf else '['}{lo}, {hi}{')' if hi_open or hi == np.inf else ']'}"
 
 
 def check_distribution(name: str, p: Any, axis: int = -1, atol: float = 1e-6) -> None:

@@ -121,9 +121,12 @@ EXPERIMENTS: dict[str, Experiment] = {
 # ------------------------------------------------------------------------------------------- parsing
 def _value(text: str) -> Any:
     """A command-line value: JSON if it parses (numbers, lists, true/false), Python's True/False (a switch
-    takes bools only: the string "False" would be refused), else the string itself."""
+    takes bools only: the string "False" would be refused) and nan/inf (refused by the checks, as numbers),
+    else the string itself."""
     if text in ("True", "False"):
         return text == "True"
+    if text.strip().lower().lstrip("+-") in ("nan", "inf", "infinity"):  # JSON spells them NaN, Infinity only
+        return float(text)
     try:
         return json.loads(text)
     except json.JSONDecodeError:

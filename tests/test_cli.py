@@ -173,6 +173,9 @@ def test_reading_results_starts_neither_jax_nor_scipy_stats(swept, tmp_path):
     (["sweep", "cliff-qlearning", "--set", "bogus=1"], "valid keys: alpha"),
     (["sweep", "cliff-qlearning", "--set", "layout=nope"], "'layout' must be one of"),
     (["sweep", "cliff-qlearning", "--set", "lr=[1,2]"], "lr"),
+    # a string on the α(s) map was reported as a shape error; nan is a number the check refuses (it was a string)
+    (["sweep", "cliff-qlearning", "--grid", "alpha=abc,0.1"], "grid axis 'alpha' holds strings"),
+    (["sweep", "cliff-qlearning", "--grid", "lr=nan,0.1"], "argument 'lr' must lie in (0.0, inf); got [nan]"),
     (["sweep", "cliff-qlearning", "--budget", "inf"], "memory_budget"),
     (["sweep", "cliff-qlearning", "--budget", "1e400GB"], "memory_budget"),
     (["sweep", "cliff-qlearning", "--budget", "nan"], "memory_budget"),

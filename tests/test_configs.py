@@ -56,7 +56,7 @@ def test_the_docstring_has_an_attributes_line_per_field_from_its_declaration(cls
     named = [line.split()[0] for line in section if line.strip()]
     assert named == [f.name for f in fields.declared(cls)]
     lr = next(line for line in section if line.split()[0] in ("lr", "actor_lr"))
-    assert "float32 leaf, default 0.0001" in lr and "in (0.0, inf]" in lr  # type, default and check, from one place
+    assert "float32 leaf, default 0.0001" in lr and "in (0.0, inf)" in lr  # type, default and check, from one place
     assert "Fields:" in inspect.getdoc(ddqn.ddqn_config) and "num_steps (int (static), default 100000)" in \
         inspect.getdoc(ddqn.ddqn_config)
 

@@ -155,7 +155,7 @@ def test_alpha_bias_and_sensitivity_bounds_hold_on_random_mdps():
 
 class TestBadInput:
     def test_negative_sigma(self):
-        with pytest.raises(ValueError, match=r"'sigma' must lie in \[0.0, inf\]"):
+        with pytest.raises(ValueError, match=r"'sigma' must lie in \[0.0, inf\)"):
             sg.check_sigma("sigma", -0.1, 1)
         with pytest.raises(ValueError, match=r"'sigma' must be a scalar or of shape \(2,\)"):
             sg.check_sigma("sigma", jnp.ones(3), 2)

@@ -100,7 +100,7 @@ class TestBadInput:
 
     def test_value_out_of_range(self):
         assert "'alpha' must lie in [0.0, 1.0]" in self._no_trace(grid={"alpha": [0.2, 1.5]})
-        assert "'lr' must lie in (0.0, inf]" in self._no_trace(grid={"lr": [0.0]})
+        assert "'lr' must lie in (0.0, inf)" in self._no_trace(grid={"lr": [0.0]})
 
     def test_wrong_shape_for_field(self):
         assert "shape (4,) but config field 'alpha_map' has shape (3,)" in self._no_trace(grid={"alpha_map": np.zeros((2, 4))})

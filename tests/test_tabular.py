@@ -213,7 +213,7 @@ class TestBadInput:
             qlearning_config(self.mdp, alpha=[0.1, 1.2, 0.0])
 
     def test_step_sizes_must_be_positive(self):
-        with pytest.raises(ValueError, match=r"'lr' must lie in \(0.0, inf\]"):
+        with pytest.raises(ValueError, match=r"'lr' must lie in \(0.0, inf\)"):
             qlearning_config(self.mdp, lr=0.0)
         with pytest.raises(ValueError, match="'lr_power'"):
             qlearning_config(self.mdp, lr_power=-0.5)

@@ -164,6 +164,9 @@ def _prepare_axis(config: Any, a: Axis) -> Axis:
                                  " (allowed: integers)")
             vals = vals.astype(np.int64)
         return Axis(a.name, vals, labels)
+    if vals.dtype.kind == "U":  # before the shape: "abc" on an α(s) map is no shape error
+        raise ValueError(f"grid axis '{a.name}' holds strings, but config field '{a.name}' is a traced (numeric) "
+                         "leaf" + ("" if encode is None else " whose names the field did not accept"))
     want = np.shape(current)
     shape = constant_shape(vals.shape[1:], want) if vals.dtype.kind in "fiub" else None
     if shape is not None:
@@ -175,9 +178,6 @@ def _prepare_axis(config: Any, a: Axis) -> Axis:
                 "you sweep)" if want and not int(np.prod(want)) else ""
         raise ValueError(f"grid axis '{a.name}' has values of shape {vals.shape[1:]} but config field '{a.name}' "
                          f"has shape {want}{empty}")
-    if vals.dtype.kind == "U":
-        raise ValueError(f"grid axis '{a.name}' holds strings, but config field '{a.name}' is a traced (numeric) "
-                         "leaf" + ("" if encode is None else " whose names the field did not accept"))
     dtype = np.dtype(jnp.asarray(current).dtype)
     if dtype.kind in "iu":
         bad = ~np.isfinite(vals.astype(np.float64)) | (vals != np.round(vals.astype(np.float64)))
