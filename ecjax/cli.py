@@ -671,6 +671,18 @@ def _agent_mismatches(path: str, row: int, res) -> list[str]:
     return out
 
 
+def _check_given_once(parser: argparse.ArgumentParser, argv: list[str]) -> None:
+    """A single-valued option given twice is refused: argparse keeps the last, dropping the first silently
+    (``compare --baseline a --baseline b`` compared against b alone). ``--set``, ``--grid`` and ``--keep``
+    collect their values and are checked where they are read."""
+    for action in parser._actions:  # argparse keeps its actions here; no public accessor
+        if type(action).__name__ != "_StoreAction" or not action.option_strings:
+            continue
+        count = sum(1 for a in argv for o in action.option_strings if a == o or a.startswith(o + "="))
+        if count > 1:
+            raise ValueError(f"argument {action.option_strings[-1]} is given {count} times; give it once")
+
+
 def _agent_parsers(sub) -> None:
     """``eval`` and ``render``: a saved agent's test episodes, and one episode drawn."""
     for name, fn, text in (("eval", cmd_eval, "test episodes of a saved agent (sweep --keep): mean and a CI"),
@@ -755,6 +767,7 @@ def main(argv=None) -> int:
     _agent_parsers(sub)
     args = p.parse_args(argv)
     try:
+        _check_given_once(sub.choices[args.command], sys.argv[1:] if argv is None else list(argv))
         return args.fn(args)
     except ValueError as e:
         print(f"ecjax {args.command}: error: {e}", file=sys.stderr)

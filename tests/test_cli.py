@@ -163,6 +163,9 @@ def test_reading_results_starts_neither_jax_nor_scipy_stats(swept, tmp_path):
     (["sweep", "cliff-qlearning", "--config", "/no/such.toml"], "--config"),
     (["sweep", "ddpg"], "env"),
     (["show", "/no/such/dir"], "RESULTS_DIR"),
+    # argparse kept the last of two and dropped the first silently
+    (["sweep", "cliff-qlearning", "--seeds", "2", "--seeds=3"], "argument --seeds is given 2 times; give it once"),
+    (["compare", "/no/such", "--baseline", "criterion=0", "--baseline", "criterion=1"], "--baseline is given 2 times"),
     # every grid value passes the builder's checks (it ran and returned q = inf before)
     (["sweep", "cliff-qlearning", "--grid", "mdp.gamma=0.5,1.5"], "mdp.gamma"),
     # floats on an integer leaf are refused, not truncated (they ran as 1 and 0 before)
