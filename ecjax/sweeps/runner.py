@@ -97,6 +97,7 @@ def _check_options(run, g: Grid, *, progress, resume, step_axes, batch_size, chu
         raise ValueError("argument 'step_axes' must map metric names to 1-d arrays of steps")
     _check_int("batch_size", batch_size, 2)
     _check_int("chunk_size", chunk_size, 2)
+    result_of.check_column_names(g.names)
     for arg, names in (("common_random_numbers", common_random_numbers), ("split_axes", split_axes)):
         for n in names:
             if n not in g.names:
@@ -199,9 +200,17 @@ def _split_agents(metrics: dict[str, np.ndarray], skeleton: Any) -> dict[str, An
     return agents_of.unflatten(skeleton, flat)
 
 
-def _check_step_axes(step_axes: Mapping[str, Any] | None, groups: list[_Group]) -> None:
-    """Each step axis names a metric the run returns, with as many points as it has steps (known from the
-    traced outputs, before any run): a misspelt name was dropped, and a wrong length drawn against the wrong steps."""
+def _split_names(config: Any, g: Grid, split_axes: Sequence[str]) -> tuple[list[str], list[str]]:
+    """The axes run as one compiled call per value (static fields and ``split_axes``), and the traced rest."""
+    static = [n for n in g.names if fields.is_static(config, n) or n in split_axes]
+    return static, [n for n in g.names if n not in static]
+
+
+def _check_traced(step_axes: Mapping[str, Any] | None, groups: list[_Group], g: Grid) -> None:
+    """What only the traced outputs show, before any run: the metrics' names (:func:`result.check_column_names`)
+    and each step axis naming a metric the run returns, with as many points as it has steps (a misspelt name was
+    dropped, and a wrong length drawn against the wrong steps)."""
+    result_of.check_column_names(g.names, [n for n in groups[0].outputs if not n.startswith(agents_of.KEY)])
     for name, steps in (step_axes or {}).items():
         if name not in groups[0].outputs:
             raise ValueError(f"argument 'step_axes': '{name}' is not a metric of this run; its metrics are "
@@ -328,7 +337,6 @@ def sweep(
     _check_options(run, g, progress=progress, resume=resume, step_axes=step_axes, batch_size=batch_size,
                    chunk_size=chunk_size, common_random_numbers=common_random_numbers, split_axes=split_axes)
     keep = agents_of.check_keep(keep)
-    result_of.check_column_names(g.names)
     n_seeds = _seed_count(seeds)
     mesh = _mesh(devices)
     # Every process of a multi-process sweep must plan the same chunks: process 0's budget is used.
@@ -342,14 +350,12 @@ def sweep(
 
     t0 = time.perf_counter()
     rows = _rows(g, seeds_arr, common_random_numbers)
-    static_names = [n for n in g.names if fields.is_static(config, n) or n in split_axes]
-    traced_names = [n for n in g.names if n not in static_names]
+    static_names, traced_names = _split_names(config, g, split_axes)
 
     one = _agent_fn(run, keep)
     bar = Progress(N, name or "sweep", show=distributed.is_writer()) if progress else None
     groups = _groups(config, rows, static_names, traced_names, one, bar)
-    _check_step_axes(step_axes, groups)
-    result_of.check_column_names(g.names, [n for n in groups[0].outputs if not n.startswith(agents_of.KEY)])
+    _check_traced(step_axes, groups, g)
     skeleton = _agent_skeleton(groups) if keep else None
     host = _host_bytes(groups, g, N)
     memory.check_host("the sweep's rows and results", host, budget, N)
